@@ -17,7 +17,11 @@ It is an independent implementation of the paper's plant (it does not use ``plan
   camera's geolocation error is drawn from its covariance model P_j (``planner.geolocation``) at
   the true geometry; the fusion weights are the covariances P_hat_j evaluated at the noisy
   telemetry (noisy position, altitude and attitude, the camera's own geolocation as the target
-  position), as the paper says is done in practice.
+  position), as the paper says is done in practice. Because P_hat_j is evaluated at the camera's
+  own noisy geolocation, the weights correlate slightly with the errors: y_g has a small bias
+  towards the aircraft (about 0.1 sigma at Table 1's noise and 50-60 m ranges) and a covariance a few
+  per cent above the optimal fused P of the true geometry. ``target_covariance_m2`` is the fused
+  P_hat, what a real ground station would report.
 
 Frames: the paper's (East-North [m], psi from East counter-clockwise, phi positive for a
 counter-clockwise turn). The heading psi is kept continuous (not wrapped) in the truth state and in
