@@ -26,9 +26,20 @@ Euler-angle errors to a small rotation vector and ``J_w`` is the sensitivity of 
 intersection to that rotation. In level flight (pitch 0) ``G G^T = I`` and this reduces to the
 closed form of notes.md: variance ``sigma_theta^2 rho^4 / h^2`` along the range and
 ``sigma_theta^2 rho^2`` across it, with ``rho^2 = r^2 + h^2``.
+
+Accuracy: the first-order model is what the paper uses and what the planner and the simulation use.
+Against a Monte Carlo of the exact geometry with Table 1's noise it is within about 5 % out to
+r = 60 m and 10-12 % at r = 100 m (h = 40-45 m), but it underestimates the along-range variance by
+about 15-20 % at r = 120 m and 25-35 % at r = 150 m (h = 40 m), because the ground range
+h cot(elevation) is strongly convex in the elevation error when the line of sight is shallow
+(the notes' "within a few percent up to 120 m" was not reproduced). Where that matters, use
+``geolocation_covariance_quadrature``: Gauss-Hermite quadrature of the exact geometry, within
+about 5 % of the Monte Carlo out to 150 m, at ~600 evaluations of the geometry per call.
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,6 +53,7 @@ __all__ = [
     "euler_321_to_dcm",
     "fuse_geolocations",
     "geolocate_flat_earth",
+    "geolocation_covariance_quadrature",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -209,6 +221,60 @@ def camera_geolocation_covariance(
     swap = np.array([[0.0, 1.0], [1.0, 0.0]])
     p_en: FloatArray = swap @ p_ned @ swap
     return 0.5 * (p_en + p_en.T)
+
+
+def geolocation_covariance_quadrature(
+    aircraft_position_enu_m: ArrayLike,
+    target_position_en_m: ArrayLike,
+    noise: GeolocationNoise,
+    *,
+    aircraft_attitude_ned_rad: ArrayLike | None = None,
+    ground_height_m: float = 0.0,
+    points_per_axis: int = 5,
+) -> FloatArray:
+    """Covariance [m^2] of one camera's East-North geolocation error through the exact geometry.
+
+    The Gaussian altitude and Euler-angle errors of eq. (6) are propagated through
+    ``geolocate_flat_earth`` by tensor Gauss-Hermite quadrature (``points_per_axis ** 4`` nodes);
+    the North/East GPS error enters linearly and is added as ``sigma_p^2 I``. The result is the
+    covariance about the (biased) mean. Same arguments and frames as
+    ``camera_geolocation_covariance``.
+
+    Raises:
+        InvalidMeasurementError: as ``camera_geolocation_covariance``, and when a quadrature node's
+            line of sight does not reach the ground (geometry too shallow for this noise).
+    """
+    s = np.asarray(aircraft_position_enu_m, dtype=np.float64)
+    t = np.asarray(target_position_en_m, dtype=np.float64)
+    # validates shapes, finiteness and height exactly like the first-order model
+    camera_geolocation_covariance(
+        s, t, noise, aircraft_attitude_ned_rad=aircraft_attitude_ned_rad, ground_height_m=ground_height_m
+    )
+    if points_per_axis < 1:
+        raise InvalidMeasurementError("points_per_axis must be >= 1")
+    att = (
+        np.zeros(3)
+        if aircraft_attitude_ned_rad is None
+        else np.asarray(aircraft_attitude_ned_rad, dtype=np.float64)
+    )
+    nodes, weights = np.polynomial.hermite_e.hermegauss(points_per_axis)  # probabilists' weight
+    weights = weights / weights.sum()
+    grid = np.array(list(itertools.product(nodes, repeat=4)))  # (d_alt, d_roll, d_pitch, d_yaw)
+    grid_weights = np.prod(np.array(list(itertools.product(weights, repeat=4))), axis=1)
+    target_enu = np.array([t[0], t[1], ground_height_m])
+    los_body = body_line_of_sight(s, att, target_enu)
+    positions = np.tile(s, (len(grid), 1))
+    positions[:, 2] += noise.sigma_altitude_m * grid[:, 0]
+    attitudes = att + noise.sigma_euler_rad * grid[:, 1:]
+    points = geolocate_flat_earth(
+        positions, attitudes, np.broadcast_to(los_body, positions.shape), ground_height_m
+    )
+    if not np.all(np.isfinite(points)):
+        raise InvalidMeasurementError("a perturbed line of sight misses the ground: geometry too shallow")
+    mean = grid_weights @ points
+    centred = points - mean
+    cov: FloatArray = (centred.T * grid_weights) @ centred + noise.sigma_position_m**2 * np.eye(2)
+    return 0.5 * (cov + cov.T)
 
 
 def fuse_geolocations(positions_en_m: ArrayLike, covariances_m2: ArrayLike) -> tuple[FloatArray, FloatArray]:
