@@ -1,0 +1,48 @@
+"""autopilot_sim: a pure-Python MAVLink fixed-wing emulator (stands in for ArduPlane SITL).
+
+Physics blocks (this package's top-level API): :class:`Aircraft` (6-DOF or kinematic airframe plus
+successive-loop-closure autopilot), orbit guidance, wind, the gimbaled camera and the ground-target
+behaviours. Truth is kept in a local NED frame about the run's origin (see :mod:`autopilot_sim.messages`).
+"""
+
+from __future__ import annotations
+
+from autopilot_sim.aircraft import (
+    ROLL_TIME_CONSTANT_S,
+    Aircraft,
+    AircraftConfig,
+    RollIdentification,
+    identify_roll_time_constant,
+)
+from autopilot_sim.autopilot.guidance import orbit_loop_targets
+from autopilot_sim.camera import CameraConfig, GimbalCamera
+from autopilot_sim.messages import AircraftState, Detection, LoopTargets, TargetState
+from autopilot_sim.target import (
+    ConstantVelocityConfig,
+    ConstantVelocityTarget,
+    EvasiveConfig,
+    EvasiveTarget,
+    TargetBehaviour,
+    TargetLimits,
+)
+
+__all__ = [
+    "ROLL_TIME_CONSTANT_S",
+    "Aircraft",
+    "AircraftConfig",
+    "AircraftState",
+    "CameraConfig",
+    "ConstantVelocityConfig",
+    "ConstantVelocityTarget",
+    "Detection",
+    "EvasiveConfig",
+    "EvasiveTarget",
+    "GimbalCamera",
+    "LoopTargets",
+    "RollIdentification",
+    "TargetBehaviour",
+    "TargetLimits",
+    "TargetState",
+    "identify_roll_time_constant",
+    "orbit_loop_targets",
+]

@@ -1,0 +1,30 @@
+"""Exceptions raised by the emulator's physics blocks.
+
+    AutopilotSimError
+     +-- InvalidConfigError (ValueError)     a configuration value is outside its domain
+     +-- TrimError (ArithmeticError)         the trim routine found no equilibrium
+     +-- DriveLogError (ValueError)          a recorded drive (CSV/GPX) cannot be read or used
+
+Numerical trouble inside a step (for example an aircraft that departs controlled flight) is not an
+exception: the state simply evolves; tests and the truth log show it.
+"""
+
+from __future__ import annotations
+
+__all__ = ["AutopilotSimError", "DriveLogError", "InvalidConfigError", "TrimError"]
+
+
+class AutopilotSimError(Exception):
+    """Base class of every error autopilot_sim raises."""
+
+
+class InvalidConfigError(AutopilotSimError, ValueError):
+    """A configuration value (airframe, autopilot, wind, camera, target, aircraft) is invalid."""
+
+
+class TrimError(AutopilotSimError, ArithmeticError):
+    """The trim routine did not converge to an equilibrium of the airframe."""
+
+
+class DriveLogError(AutopilotSimError, ValueError):
+    """A recorded drive (CSV or GPX) is malformed, too short, or lacks the required columns."""
