@@ -4,11 +4,22 @@ min-max interior-point solver and the robust output-feedback MPC/MHE (paper eq. 
 No I/O, no asyncio, no MAVLink, no clock other than the solver's wall-clock budget.
 """
 
+from planner.baselines import StandoffGains, StandoffPlanner
 from planner.errors import InvalidMeasurementError, InvalidParameterError, PlannerError, SolverBuildError
+from planner.geolocation import (
+    camera_geolocation_covariance,
+    fuse_geolocations,
+    geolocate_flat_earth,
+    geolocation_covariance_quadrature,
+)
 from planner.params import GeolocationNoise, SolverOptions, TrackingParams
+from planner.simulation import CasualDriverTarget, ConstantVelocityTarget, EvasiveTarget, TruthSimulation
 from planner.types import Measurement, Planner, PlanResult, PlanStatus
 
 __all__ = [
+    "CasualDriverTarget",
+    "ConstantVelocityTarget",
+    "EvasiveTarget",
     "GeolocationNoise",
     "InvalidMeasurementError",
     "InvalidParameterError",
@@ -19,5 +30,12 @@ __all__ = [
     "PlannerError",
     "SolverBuildError",
     "SolverOptions",
+    "StandoffGains",
+    "StandoffPlanner",
     "TrackingParams",
+    "TruthSimulation",
+    "camera_geolocation_covariance",
+    "fuse_geolocations",
+    "geolocate_flat_earth",
+    "geolocation_covariance_quadrature",
 ]
