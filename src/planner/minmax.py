@@ -1,0 +1,708 @@
+"""A primal-dual interior-point method for local saddle points of constrained min-max problems.
+
+Problem (notes.md section 1, after Copp & Hespanha's method for MPC/MHE):
+
+    min_u max_z f(u, z; p)   subject to  Fu(u; p) >= 0  (min player),  Fz(u, z; p) >= 0  (max player).
+
+One Lagrangian for both players, ``L = f - lam_u . Fu + lam_z . Fz``; with v = (u, z), F = (Fu, Fz),
+J = dF/dv and S = diag(-1 on Fu rows, +1 on Fz rows) the perturbed KKT conditions are
+
+    grad f + J^T S lam = 0,   lam o F = mu 1,   F > 0, lam > 0,   mu -> 0.
+
+Newton's step is taken in condensed form: d_lam = mu/F - lam - diag(lam/F) J dv and
+
+    W dv = -grad f - J^T S (mu / F),   W = hess L - J^T S diag(lam/F) J + diag(eps_u I, -eps_z I).
+
+Inertia control makes the iteration seek a *local saddle* rather than any stationary point: W_zz must
+be negative definite (Cholesky of -W_zz) and the Schur complement W_uu - W_uz W_zz^-1 W_zu positive
+definite (a second Cholesky); these factors also solve the system. A failed factorisation grows the
+offending eps by ``eps_growth`` and refactors; after a success each eps shrinks. A point is reported
+converged only when the gradient of L, the complementarity and both eps are small, i.e. the
+(barrier-augmented) second-order conditions of a local min-max hold there without regularisation.
+
+The step is the fraction-to-boundary step on the linearised constraints and the multipliers, then
+halved until the true constraints are strictly positive. The barrier parameter follows either the
+monotone rule of the notes ("monotone") or a Mehrotra-style predictor ("predictor", default): W does
+not depend on mu, so the affine (mu = 0) direction and the mu direction come from one factorisation.
+
+Build once, solve many: :class:`MinMaxProblem` takes CasADi SX expressions, builds one CasADi Function
+returning (f, grad f, F, J, hess L) and one returning F, optionally compiles them to C with the system
+compiler (cached on disk by a hash of the generated source) and then solves from numpy warm starts.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import lapack
+
+from planner.errors import InvalidParameterError, SolverBuildError
+
+__all__ = ["MinMaxProblem", "MinMaxResult", "MinMaxSettings", "MinMaxStatus", "compiled_cache_dir"]
+
+FloatArray = NDArray[np.float64]
+CompileMode = Literal["auto", "c", "none"]
+
+
+class MinMaxStatus(enum.Enum):
+    """How one solve ended."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+    TIME_LIMIT = "time_limit"
+    #: the inertia could not be corrected within the eps cap / number of tries.
+    INERTIA_FAILURE = "inertia_failure"
+    #: no step length kept the constraints strictly positive.
+    LINE_SEARCH_FAILURE = "line_search_failure"
+    #: the start point is not strictly feasible (some F <= 0).
+    INFEASIBLE_START = "infeasible_start"
+    #: an evaluation returned nan or inf.
+    NON_FINITE = "non_finite"
+
+
+@dataclass(frozen=True, slots=True)
+class MinMaxSettings:
+    """Settings of one solve (defaults follow notes.md section 1).
+
+    Attributes:
+        max_iterations: Newton iterations.
+        gradient_tolerance: exit bound on ||grad_v L||_inf.
+        complementarity_tolerance: exit bound on max_i lam_i F_i.
+        eps_tolerance: both regularisations must be at most this at exit (inertia holds unregularised).
+        mu_initial: barrier parameter at the start (lam0 = mu0 / F(v0) unless multipliers are given).
+        mu_min: floor of the barrier parameter.
+        mu_schedule: "predictor" (Mehrotra-style sigma = (gap_aff / gap)^3) or "monotone" (notes' rule).
+        eps_initial: smallest non-zero eps tried when a factorisation fails.
+        eps_max: cap of each eps; a failure at the cap ends the solve with INERTIA_FAILURE.
+        eps_growth: factor applied to an eps after a failed factorisation.
+        eps_shrink: factor applied to each eps after a successful factorisation.
+        max_inertia_tries: factorisation attempts per iteration.
+        fraction_to_boundary: tau of the fraction-to-boundary rule.
+        max_backtracks: halvings of the step to restore strict feasibility.
+        escape_gradient: when ||grad L||_inf is below this while an eps is still above
+            ``eps_tolerance`` (the iterate is near a stationary point that is not a local saddle),
+            step along the offending player's direction of wrong curvature (see ``_escape``).
+        deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
+    """
+
+    max_iterations: int = 140
+    gradient_tolerance: float = 1e-4
+    complementarity_tolerance: float = 1e-5
+    eps_tolerance: float = 1e-6
+    mu_initial: float = 1e-1
+    mu_min: float = 1e-10
+    mu_schedule: Literal["predictor", "monotone"] = "predictor"
+    eps_initial: float = 1e-9
+    eps_max: float = 1e2
+    eps_growth: float = 10.0
+    eps_shrink: float = 0.25
+    max_inertia_tries: int = 30
+    fraction_to_boundary: float = 0.99
+    max_backtracks: int = 40
+    escape_gradient: float = 0.0
+    deadline: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1 or self.max_inertia_tries < 1 or self.max_backtracks < 0:
+            raise InvalidParameterError("iteration counts must be positive")
+        for name in ("gradient_tolerance", "complementarity_tolerance", "eps_tolerance", "mu_initial",
+                     "mu_min", "eps_initial", "eps_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise InvalidParameterError(f"{name} must be finite and > 0, got {v!r}")
+        if not self.eps_growth > 1.0 or not 0.0 < self.eps_shrink < 1.0:
+            raise InvalidParameterError("need eps_growth > 1 and 0 < eps_shrink < 1")
+        if not 0.0 < self.fraction_to_boundary < 1.0:
+            raise InvalidParameterError("fraction_to_boundary must be in (0, 1)")
+        if self.mu_schedule not in ("predictor", "monotone"):
+            raise InvalidParameterError(f"unknown mu_schedule {self.mu_schedule!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class MinMaxResult:
+    """Outcome of :meth:`MinMaxProblem.solve`.
+
+    Attributes:
+        status: see MinMaxStatus.
+        u, z: last iterate of each player.
+        lambda_u, lambda_z: multipliers of Fu and Fz.
+        objective: f(u, z) at the last iterate.
+        iterations: Newton iterations done.
+        gradient_norm: ||grad_v L||_inf at the last iterate.
+        complementarity: max_i lam_i F_i at the last iterate.
+        eps_u, eps_z: regularisations used in the last factorisation.
+        mu: barrier parameter at exit.
+        solve_time_s: wall-clock time of the solve.
+    """
+
+    status: MinMaxStatus
+    u: FloatArray
+    z: FloatArray
+    lambda_u: FloatArray
+    lambda_z: FloatArray
+    objective: float
+    iterations: int
+    gradient_norm: float
+    complementarity: float
+    eps_u: float
+    eps_z: float
+    mu: float
+    solve_time_s: float
+    history: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+
+    @property
+    def converged(self) -> bool:
+        return self.status is MinMaxStatus.CONVERGED
+
+
+def compiled_cache_dir() -> Path:
+    """Where compiled solver functions are cached: $PLANNER_CACHE_DIR or ~/.cache/coop_uav_tracking."""
+    env = os.environ.get("PLANNER_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path.home() / ".cache" / "coop_uav_tracking"
+
+
+_COMPILE_LOCK = threading.Lock()
+
+
+def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function] | None:
+    """Generate C for ``functions``, compile to a shared library (cached by source hash), load them.
+
+    Compiler flags come from $PLANNER_CFLAGS (default "-O0": the generated functions are one long
+    straight-line block; -O1 runs ~25 % faster but takes ~10x longer to compile).
+
+    Returns None if no C compiler is available or compilation fails (the caller keeps SX functions).
+    """
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        return None
+    with _COMPILE_LOCK, tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for fn in functions:
+            cg.add(fn)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp) / f"{name}.c"
+        source = src.read_bytes()
+        flags = os.environ.get("PLANNER_CFLAGS", "-O0").split()
+        digest = hashlib.sha256(source + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:20]
+        cache = compiled_cache_dir()
+        lib = cache / f"{name}_{digest}.so"
+        if not lib.exists():
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                tmp_lib = Path(tmp) / "out.so"
+                subprocess.run(
+                    [compiler, *flags, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"],
+                    check=True, capture_output=True, timeout=600,
+                )
+                # atomic publish so concurrent builders never load a half-written library
+                fd, staged = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
+                os.close(fd)
+                shutil.copyfile(tmp_lib, staged)
+                os.replace(staged, lib)
+            except (OSError, subprocess.SubprocessError):
+                return None
+        try:
+            return [ca.external(fn.name(), str(lib)) for fn in functions]
+        except RuntimeError:
+            return None
+
+
+class _Evaluator:
+    """Calls a CasADi Function through its buffer interface: numpy in, numpy out, no DM conversion.
+
+    (About 10x faster than ``fn(*args)`` plus ``.full()`` for the ~70-variable problems here.) Outputs
+    are preallocated, column-major as CasADi writes them, and overwritten by the next call.
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._buf, self._eval = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._outs: list[FloatArray] = []
+        self._views: list[FloatArray] = []
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for j in range(fn.n_out()):
+            rows, cols = fn.size_out(j)
+            if fn.nnz_out(j) != rows * cols:
+                raise SolverBuildError("evaluator outputs must be dense")
+            out = np.zeros((cols, rows))  # C-order (cols, rows) == column-major (rows, cols)
+            self._buf.set_res(j, memoryview(out))
+            self._outs.append(out)
+            self._views.append(out.T if cols > 1 else out.reshape(-1))
+
+    def __call__(self, *args: FloatArray) -> list[FloatArray]:
+        for dst, src in zip(self._args, args, strict=True):
+            dst[:] = src
+        self._eval()
+        return self._views
+
+
+def _chol(a: FloatArray) -> FloatArray | None:
+    """Lower Cholesky factor of a symmetric matrix, or None if it is not (numerically) positive definite."""
+    c, info = lapack.dpotrf(a, lower=1, clean=1, overwrite_a=0)
+    if info != 0:
+        return None
+    return c  # type: ignore[no-any-return]
+
+
+def _trsolve(lower: FloatArray, b: FloatArray, trans: int = 0) -> FloatArray:
+    x, info = lapack.dtrtrs(lower, b, lower=1, trans=trans)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular triangular factor")
+    return x  # type: ignore[no-any-return]
+
+
+class MinMaxProblem:
+    """A constrained min-max problem built once from CasADi SX expressions and solved many times.
+
+    Args:
+        u: SX column of the min player's variables.
+        z: SX column of the max player's variables.
+        objective: scalar SX f(u, z, p).
+        min_constraints: SX column Fu(u, p) >= 0 (must not depend on z), or None.
+        max_constraints: SX column Fz(u, z, p) >= 0, or None.
+        parameters: SX column p of numeric parameters given at solve time, or None.
+        compile: "c" compile to C (error if impossible), "auto" try C and fall back to SX, "none" SX only.
+        name: C symbol prefix of the compiled functions.
+
+    Raises:
+        SolverBuildError: inconsistent expressions, or compile="c" and compilation failed.
+    """
+
+    def __init__(
+        self,
+        u: ca.SX,
+        z: ca.SX,
+        objective: ca.SX,
+        min_constraints: ca.SX | None = None,
+        max_constraints: ca.SX | None = None,
+        parameters: ca.SX | None = None,
+        *,
+        compile: CompileMode = "auto",
+        name: str = "minmax",
+    ) -> None:
+        try:
+            p = parameters if parameters is not None else ca.SX.sym("p_unused", 0)
+            fu = min_constraints if min_constraints is not None else ca.SX(0, 1)
+            fz = max_constraints if max_constraints is not None else ca.SX(0, 1)
+            if objective.numel() != 1:
+                raise SolverBuildError("objective must be scalar")
+            if fu.numel() and ca.depends_on(fu, z):
+                raise SolverBuildError("min-player constraints Fu must not depend on z")
+            self.n_u = int(u.numel())
+            self.n_z = int(z.numel())
+            self.n_fu = int(fu.numel())
+            self.n_fz = int(fz.numel())
+            self.n_p = int(p.numel())
+            v = ca.vertcat(u, z)
+            big_f = ca.vertcat(fu, fz)
+            m = self.n_fu + self.n_fz
+            lam = ca.SX.sym("lam", m)
+            sign = np.concatenate([-np.ones(self.n_fu), np.ones(self.n_fz)])
+            lagrangian = objective + ca.dot(ca.DM(sign) * lam, big_f) if m else objective
+            hess_l = ca.hessian(lagrangian, v)[0]
+            grad_f = ca.gradient(objective, v)
+            jac = ca.jacobian(big_f, v) if m else ca.SX(0, v.numel())
+            kkt = ca.Function(
+                f"{name}_kkt",
+                [v, lam, p],
+                [objective, grad_f, big_f, ca.densify(jac), ca.densify(hess_l)],
+                ["v", "lam", "p"],
+                ["f", "g", "F", "J", "H"],
+            )
+            cons = ca.Function(f"{name}_cons", [v, p], [big_f, objective], ["v", "p"], ["F", "f"])
+        except SolverBuildError:
+            raise
+        except Exception as exc:  # casadi raises RuntimeError/TypeError with its own messages
+            raise SolverBuildError(f"could not build the min-max functions: {exc}") from exc
+        self._sign = sign
+        self.compiled = False
+        if compile in ("c", "auto"):
+            out = _compile_functions([kkt, cons], name)
+            if out is not None:
+                kkt, cons = out
+                self.compiled = True
+            elif compile == "c":
+                raise SolverBuildError("C compilation of the min-max functions failed")
+        elif compile != "none":
+            raise InvalidParameterError(f"unknown compile mode {compile!r}")
+        self._kkt = _Evaluator(kkt)
+        self._cons = _Evaluator(cons)
+        # casadi functions keep per-call work memory; calls from several threads must not overlap
+        self._lock = threading.Lock()
+
+    # -- evaluation helpers ---------------------------------------------------------------------
+
+    def _p(self, p: FloatArray | None) -> FloatArray:
+        if self.n_p == 0:
+            return np.zeros(0)
+        if p is None:
+            raise InvalidParameterError("this problem needs parameters p")
+        arr = np.asarray(p, dtype=np.float64).reshape(-1)
+        if arr.shape != (self.n_p,):
+            raise InvalidParameterError(f"p must have length {self.n_p}, got {arr.shape}")
+        return arr
+
+    def constraints(self, u: FloatArray, z: FloatArray, p: FloatArray | None = None) -> FloatArray:
+        """F = (Fu(u), Fz(u, z)) at a point."""
+        v = np.concatenate([np.asarray(u, float).reshape(-1), np.asarray(z, float).reshape(-1)])
+        with self._lock:
+            out = self._cons(v, self._p(p))
+            return out[0].copy()
+
+    def objective(self, u: FloatArray, z: FloatArray, p: FloatArray | None = None) -> float:
+        """f(u, z; p)."""
+        v = np.concatenate([np.asarray(u, float).reshape(-1), np.asarray(z, float).reshape(-1)])
+        with self._lock:
+            out = self._cons(v, self._p(p))
+            return float(out[1][0])
+
+    def derivatives(
+        self, u: FloatArray, z: FloatArray, lam: FloatArray, p: FloatArray | None = None
+    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(f, grad f, F, J, hess L) at (u, z) with multipliers lam (for tests and diagnostics)."""
+        v = np.concatenate([np.asarray(u, float).reshape(-1), np.asarray(z, float).reshape(-1)])
+        with self._lock:
+            f, g, big_f, jac, hess = self._kkt(v, np.asarray(lam, float), self._p(p))
+            return float(f[0]), g.copy(), big_f.copy(), jac.copy(), hess.copy()
+
+    # -- the solver -----------------------------------------------------------------------------
+
+    def solve(
+        self,
+        u0: FloatArray,
+        z0: FloatArray,
+        p: FloatArray | None = None,
+        settings: MinMaxSettings | None = None,
+        *,
+        multipliers0: FloatArray | None = None,
+        record_history: bool = False,
+    ) -> MinMaxResult:
+        """Seek a local saddle point from (u0, z0), which must be strictly feasible.
+
+        Args:
+            u0, z0: start point.
+            p: parameters.
+            settings: solver settings (defaults if None).
+            multipliers0: optional warm-start multipliers (Fu then Fz rows), positive.
+            record_history: keep (||grad L||, max lam F, mu, alpha, max eps) per iteration.
+
+        Never raises on finite inputs of the right shapes: failures are statuses.
+        """
+        with self._lock:
+            return self._solve(u0, z0, self._p(p), settings or MinMaxSettings(), multipliers0, record_history)
+
+    def _solve(
+        self,
+        u0: FloatArray,
+        z0: FloatArray,
+        p: FloatArray,
+        st: MinMaxSettings,
+        lam0: FloatArray | None,
+        record: bool,
+    ) -> MinMaxResult:
+        t_start = time.perf_counter()
+        nu, nz = self.n_u, self.n_z
+        m = self.n_fu + self.n_fz
+        sign = self._sign
+        v = np.concatenate([np.asarray(u0, float).reshape(-1), np.asarray(z0, float).reshape(-1)])
+        if v.shape != (nu + nz,):
+            raise InvalidParameterError(f"u0, z0 must have lengths {nu}, {nz}")
+        history: list[tuple[float, float, float, float, float]] = []
+        eps_u = 0.0
+        eps_z = 0.0
+        mu = st.mu_initial
+        big_f = self._cons(v, p)[0].copy()
+        if m and not np.all(big_f > 0.0):
+            return self._result(MinMaxStatus.INFEASIBLE_START, v, np.ones(m), p, 0, math.inf, math.inf,
+                                eps_u, eps_z, mu, t_start, history)
+        if lam0 is not None and np.shape(lam0) == (m,) and np.all(np.asarray(lam0) > 0.0):
+            lam = np.array(lam0, dtype=np.float64)
+        else:
+            lam = mu / big_f if m else np.zeros(0)
+        grad_norm = math.inf
+        comp = math.inf
+        status = MinMaxStatus.MAX_ITERATIONS
+        iteration = 0
+        escapes = 0
+        while True:
+            out = self._kkt(v, lam, p)
+            g = out[1].copy()
+            big_f = out[2].copy()
+            jac = out[3].copy() if m else np.zeros((0, nu + nz))
+            hess = out[4].copy()
+            s_lam = sign * lam
+            grad_l = g + jac.T @ s_lam
+            grad_norm = float(np.max(np.abs(grad_l))) if grad_l.size else 0.0
+            comp = float(np.max(lam * big_f)) if m else 0.0
+            if not (math.isfinite(grad_norm) and math.isfinite(comp) and np.all(np.isfinite(hess))):
+                status = MinMaxStatus.NON_FINITE
+                break
+            # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
+            dscale = lam / big_f if m else np.zeros(0)
+            w_mat = hess - (jac.T * (sign * dscale)) @ jac if m else hess
+            # inertia-controlled factorisation
+            factors = None
+            for _ in range(st.max_inertia_tries):
+                factors, failed = self._factor(w_mat, eps_u, eps_z)
+                if factors is not None:
+                    break
+                if failed == "z":
+                    eps_z = max(eps_z * st.eps_growth, st.eps_initial)
+                    if eps_z > st.eps_max:
+                        break
+                else:
+                    eps_u = max(eps_u * st.eps_growth, st.eps_initial)
+                    if eps_u > st.eps_max:
+                        break
+            if factors is None:
+                status = MinMaxStatus.INERTIA_FAILURE
+                break
+            if record:
+                history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z)))
+            if (grad_norm <= st.gradient_tolerance and comp <= st.complementarity_tolerance
+                    and eps_u <= st.eps_tolerance and eps_z <= st.eps_tolerance):
+                status = MinMaxStatus.CONVERGED
+                break
+            if iteration >= st.max_iterations:
+                status = MinMaxStatus.MAX_ITERATIONS
+                break
+            if st.deadline is not None and time.perf_counter() > st.deadline:
+                status = MinMaxStatus.TIME_LIMIT
+                break
+            iteration += 1
+            if grad_norm <= st.escape_gradient and (eps_z > st.eps_tolerance or eps_u > st.eps_tolerance):
+                escaped = self._escape(v, lam, p, w_mat, mu, eps_z > st.eps_tolerance)
+                if escaped is not None:
+                    v, lam = escaped
+                    escapes += 1
+                    continue
+            # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
+            if m:
+                inv_f = 1.0 / big_f
+                rhs = np.empty((nu + nz, 2))
+                rhs[:, 0] = -g
+                rhs[:, 1] = -(jac.T @ (sign * inv_f))
+            else:
+                inv_f = np.zeros(0)
+                rhs = np.empty((nu + nz, 2))
+                rhs[:, 0] = -g
+                rhs[:, 1] = 0.0
+            sol = self._backsolve(factors, w_mat, rhs)
+            dv0, dv1 = sol[:, 0], sol[:, 1]
+            jdv0 = jac @ dv0
+            jdv1 = jac @ dv1
+            if m and st.mu_schedule == "predictor":
+                # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
+                dlam_aff = -lam - dscale * jdv0
+                a_aff = self._max_step(big_f, jdv0, lam, dlam_aff, 1.0)
+                gap = float(lam @ big_f) / m
+                gap_aff = float((lam + a_aff * dlam_aff) @ (big_f + a_aff * jdv0)) / m
+                sigma = min(1.0, max(0.0, gap_aff / gap)) ** 3 if gap > 0 else 0.0
+                mu = max(st.mu_min, sigma * gap)
+            dv = dv0 + mu * dv1
+            jdv = jdv0 + mu * jdv1
+            dlam = mu * inv_f - lam - dscale * jdv
+            alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
+            # backtrack on the true constraints
+            ok = False
+            for _ in range(st.max_backtracks + 1):
+                v_new = v + alpha * dv
+                if m == 0:
+                    ok = True
+                    break
+                f_new = self._cons(v_new, p)[0]
+                if np.all(f_new > 0.0) and np.all(np.isfinite(f_new)):
+                    ok = True
+                    break
+                alpha *= 0.5
+            if not ok:
+                status = MinMaxStatus.LINE_SEARCH_FAILURE
+                break
+            v = v_new
+            lam = lam + alpha * dlam
+            if m:
+                lam = np.maximum(lam, 1e-300)
+            if record:
+                history[-1] = (history[-1][0], history[-1][1], mu, alpha, history[-1][4])
+            if st.mu_schedule == "monotone" and m:
+                if alpha > 0.5 and grad_norm <= max(10.0 * mu, st.gradient_tolerance):
+                    mu = max(st.mu_min, min(0.2 * mu, mu**1.5))
+                elif alpha < 0.1:
+                    mu = min(st.mu_initial, 1.1 * mu)
+                    lam = mu / self._cons(v, p)[0]
+            # shrink the regularisation after a successful factorisation
+            eps_u = eps_u * st.eps_shrink if eps_u > st.eps_initial else 0.0
+            eps_z = eps_z * st.eps_shrink if eps_z > st.eps_initial else 0.0
+        return self._result(status, v, lam, p, iteration, grad_norm, comp, eps_u, eps_z, mu, t_start, history)
+
+    def _escape(
+        self, v: FloatArray, lam: FloatArray, p: FloatArray, w_mat: FloatArray, mu: float, max_player: bool
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """Leave a stationary point that is not a local saddle along a direction of wrong curvature.
+
+        For the max player: the top eigenvector of W_zz (barrier terms included) has positive
+        curvature, so f + mu sum log Fz increases along it in both senses; for the min player the
+        bottom eigenvector of the Schur complement (z following its linear response). The sense and
+        length (1, 1/2, 1/4, 1/8 in the variables' units) are chosen by evaluating the barrier merit
+        of the moving player at strictly feasible trial points. Returns None if no trial improves it.
+        """
+        nu = self.n_u
+        dv = np.zeros_like(v)
+        if max_player:
+            ev, vecs = np.linalg.eigh(w_mat[nu:, nu:])
+            if ev[-1] <= 0.0:
+                return None
+            dv[nu:] = vecs[:, -1]
+            sense = 1.0
+        else:
+            wzz = w_mat[nu:, nu:]
+            wzu = w_mat[nu:, :nu]
+            try:
+                resp = -np.linalg.solve(wzz, wzu) if self.n_z else np.zeros((0, nu))
+            except np.linalg.LinAlgError:
+                return None
+            schur = w_mat[:nu, :nu] + w_mat[:nu, nu:] @ resp
+            ev, vecs = np.linalg.eigh(0.5 * (schur + schur.T))
+            if ev[0] >= 0.0:
+                return None
+            du = vecs[:, 0]
+            dv[:nu] = du
+            dv[nu:] = resp @ du
+            sense = -1.0
+        rows = slice(self.n_fu, None) if max_player else slice(0, self.n_fu)
+
+        def merit(vv: FloatArray) -> float | None:
+            out = self._cons(vv, p)
+            ff = out[0]
+            if not np.all(ff > 0.0):
+                return None
+            return sense * float(out[1][0]) + mu * float(np.sum(np.log(ff[rows])))
+
+        base = merit(v)
+        if base is None:
+            return None
+        best: tuple[float, FloatArray] | None = None
+        for length in (1.0, 0.5, 0.25, 0.125):
+            for sgn in (1.0, -1.0):
+                trial = v + sgn * length * dv
+                val = merit(trial)
+                if val is not None and val > base and (best is None or val > best[0]):
+                    best = (val, trial)
+            if best is not None:
+                break
+        if best is None:
+            return None
+        v_new = best[1]
+        f_new = self._cons(v_new, p)[0].copy()
+        # multipliers consistent with the current barrier parameter at the new point
+        lam_new = np.maximum(lam, mu / f_new) if lam.size else lam
+        return v_new, lam_new
+
+    def _result(
+        self, status: MinMaxStatus, v: FloatArray, lam: FloatArray, p: FloatArray, iterations: int,
+        grad_norm: float, comp: float, eps_u: float, eps_z: float, mu: float, t_start: float,
+        history: list[tuple[float, float, float, float, float]],
+    ) -> MinMaxResult:
+        try:
+            fval = float(self._cons(v, p)[1][0])
+        except RuntimeError:
+            fval = float("nan")
+        return MinMaxResult(
+            status=status,
+            u=v[: self.n_u].copy(),
+            z=v[self.n_u:].copy(),
+            lambda_u=lam[: self.n_fu].copy(),
+            lambda_z=lam[self.n_fu:].copy(),
+            objective=fval,
+            iterations=iterations,
+            gradient_norm=grad_norm,
+            complementarity=comp,
+            eps_u=eps_u,
+            eps_z=eps_z,
+            mu=mu,
+            solve_time_s=time.perf_counter() - t_start,
+            history=history,
+        )
+
+    def _factor(
+        self, w_mat: FloatArray, eps_u: float, eps_z: float
+    ) -> tuple[tuple[FloatArray | None, FloatArray | None, FloatArray | None], None] | tuple[None, str]:
+        """Cholesky of -W_zz + eps_z I and of the Schur complement; (None, 'z'|'u') names the failure."""
+        nu = self.n_u
+        lz = None
+        x = None
+        if self.n_z:
+            neg_wzz = -w_mat[nu:, nu:]
+            if eps_z:
+                neg_wzz = neg_wzz + eps_z * np.eye(self.n_z)
+            lz = _chol(neg_wzz)
+            if lz is None:
+                return None, "z"
+        if nu:
+            schur = w_mat[:nu, :nu].copy()
+            if eps_u:
+                schur += eps_u * np.eye(nu)
+            if self.n_z:
+                assert lz is not None
+                x = _trsolve(lz, w_mat[nu:, :nu])
+                schur += x.T @ x
+            ls = _chol(schur)
+            if ls is None:
+                return None, "u"
+            return (lz, x, ls), None
+        return (lz, None, None), None
+
+    def _backsolve(
+        self,
+        factors: tuple[FloatArray | None, FloatArray | None, FloatArray | None],
+        w_mat: FloatArray,
+        rhs: FloatArray,
+    ) -> FloatArray:
+        """Solve W dv = rhs with the factors of :meth:`_factor` (block elimination of z)."""
+        nu = self.n_u
+        lz, x, ls = factors
+        r_u = rhs[:nu]
+        r_z = rhs[nu:]
+        out = np.empty_like(rhs)
+        if self.n_z and lz is not None:
+            t = _trsolve(lz, r_z)
+            if nu and ls is not None and x is not None:
+                ru2 = r_u + x.T @ t
+                du = _trsolve(ls, _trsolve(ls, ru2), trans=1)
+                out[:nu] = du
+                out[nu:] = -_trsolve(lz, t - x @ du, trans=1)
+            else:
+                out[nu:] = -_trsolve(lz, t, trans=1)
+        elif ls is not None:
+            out[:nu] = _trsolve(ls, _trsolve(ls, r_u), trans=1)
+        return out
+
+    @staticmethod
+    def _max_step(big_f: FloatArray, jdv: FloatArray, lam: FloatArray, dlam: FloatArray, tau: float) -> float:
+        """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0."""
+        alpha = 1.0 / tau
+        neg = jdv < 0.0
+        if np.any(neg):
+            alpha = min(alpha, float(np.min(-big_f[neg] / jdv[neg])))
+        neg = dlam < 0.0
+        if np.any(neg):
+            alpha = min(alpha, float(np.min(-lam[neg] / dlam[neg])))
+        return min(1.0, tau * alpha)
+

@@ -1,0 +1,461 @@
+"""Robust output-feedback MPC with moving-horizon estimation (paper eq. 10-11), receding horizon.
+
+At step k the controller solves
+
+    min_{u_{k:k+K-1} in U}  max_{x_{k-L}, d_{k-L:k+K-1} in D, w in W}  J_k        (eq. 11)
+
+with J_k of eq. (10), the past inputs u_{k-L:k-1} taken from the measurements'
+``applied_roll_input_rad`` and the outputs y_{k-L:k} of the last L + 1 measurements. States are
+eliminated by forward simulation (the condensed formulation), so the min player has K N variables
+and the max player 4N + 4 + 2 (L + K) + 2 (70 variables in all for N = 2, L = 8, K = 10).
+
+Per step: warm start by shifting the previous solution one step; on failure, restarts from a cold
+start built from the measurements and then from random starts, within ``SolverOptions.time_budget_s``
+and ``max_attempts``; if no attempt converges, the previous plan's next input u*_{k|k-1} (the
+paper's rule, status FALLBACK), or the measured roll when there is no previous plan (FAILED).
+
+Numerical conditioning (not changing the problem): positions are expressed relative to the target's
+measured position at k - L and headings are unwrapped over the window and re-referenced to the
+first measured heading's 2 pi branch; results are mapped back to the caller's frame.
+
+Thread safety: one lock per instance serialises :meth:`MpcMhe.step` and :meth:`MpcMhe.reset`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.cost import condensed_cost
+from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings
+from planner.models import accel_set_constraints, simulate, stacked_step, wind_constraint
+from planner.params import SolverOptions, TrackingParams
+from planner.types import Measurement, PlanResult, PlanStatus
+
+__all__ = ["MpcMhe", "MpcMheProblem", "MpcMheTuning"]
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class MpcMheTuning:
+    """Numerical knobs of the controller that do not change the problem (eq. 11) being solved.
+
+    Attributes:
+        objective_scale: J_k is multiplied by this before solving (saddle points do not change; the
+            gradient tolerance and the eps regularisation act on the scaled problem).
+        mu_initial_warm: barrier parameter of the warm-started attempt.
+        mu_initial_cold: barrier parameter of cold and random attempts.
+        mu_schedule: see MinMaxSettings.
+        eps_shrink: see MinMaxSettings.
+        eps_max: see MinMaxSettings.
+        interior_margin: relative margin by which starts are pulled inside U, D and W.
+        compile: "auto" (C if gcc works, else SX), "c", or "none".
+    """
+
+    objective_scale: float = 1e-2
+    mu_initial_warm: float = 1e-2
+    mu_initial_cold: float = 1e-1
+    mu_schedule: str = "predictor"
+    eps_shrink: float = 0.25
+    eps_max: float = 1e2
+    interior_margin: float = 0.02
+    compile: CompileMode = "auto"
+
+
+class MpcMheProblem:
+    """The symbolic min-max problem of eq. (11) for given parameters, built once.
+
+    Layout:
+        u = (u_k, ..., u_{k+K-1}) each of length N (time-major).
+        z = (x_{k-L} (4N+4), d_{k-L}, ..., d_{k+K-1} (2 each), w (2)).
+        p = (u_{k-L}, ..., u_{k-1} (N each), y_{k-L}, ..., y_k (4N+2 each)).
+    """
+
+    def __init__(self, params: TrackingParams, tuning: MpcMheTuning | None = None) -> None:
+        self.params = params
+        self.tuning = tuning or MpcMheTuning()
+        n = params.n_aircraft
+        big_l, big_k = params.past_horizon, params.future_horizon
+        nx = params.state_dim
+        ny = params.output_dim
+        self.n, self.L, self.K, self.nx, self.ny = n, big_l, big_k, nx, ny
+        self.n_u = big_k * n
+        self.n_d = 2 * (big_l + big_k)
+        self.n_z = nx + self.n_d + 2
+        self.n_p = big_l * n + (big_l + 1) * ny
+        u = ca.SX.sym("u", self.n_u)
+        z = ca.SX.sym("z", self.n_z)
+        p = ca.SX.sym("p", self.n_p)
+        x0 = z[:nx]
+        d_list = [z[nx + 2 * i: nx + 2 * i + 2] for i in range(big_l + big_k)]
+        w = z[nx + self.n_d: nx + self.n_d + 2]
+        u_future = [u[n * i: n * i + n] for i in range(big_k)]
+        u_past = [p[n * i: n * i + n] for i in range(big_l)]
+        off = big_l * n
+        y_list = [p[off + ny * i: off + ny * i + ny] for i in range(big_l + 1)]
+        cost = condensed_cost(x0, u_past, u_future, d_list, w, y_list, params)
+        states = simulate(x0, u_past + u_future, d_list, w, params)
+        ubar = params.max_roll_rad
+        fu = ca.vertcat((ubar - u) / ubar, (ubar + u) / ubar)
+        fz_items = []
+        for i, d in enumerate(d_list):
+            vel = states[i][4 * n + 2: 4 * n + 4]
+            fz_items.append(accel_set_constraints(vel, d, params))
+        fz_items.append(wind_constraint(w, params))
+        fz = ca.vertcat(*fz_items)
+        scale = self.tuning.objective_scale
+        name = f"mpcmhe_n{n}_l{big_l}_k{big_k}"
+        self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
+        self._traj = ca.Function("traj", [u, z, p], [ca.horzcat(*states).T, cost])
+
+    def trajectory(self, u: FloatArray, z: FloatArray, p: FloatArray) -> tuple[FloatArray, float]:
+        """States x_{k-L}, ..., x_{k+K} ((L+K+1, 4N+4)) and the unscaled J_k at (u, z)."""
+        states, cost = self._traj(u, z, p)
+        return np.asarray(states), float(cost)
+
+
+@dataclass(slots=True)
+class _Solution:
+    u: FloatArray  # (K, N)
+    z: FloatArray  # (n_z,)
+    lam: FloatArray | None
+
+
+class MpcMhe:
+    """The receding-horizon min-max MPC/MHE controller of eq. (11), implementing planner.types.Planner.
+
+    Args:
+        params: the tracking problem (Table 1 defaults).
+        options: solver and restart options (defaults if None).
+        tuning: numerical knobs (defaults if None).
+        problem: a pre-built MpcMheProblem for the same params (shared build), optional.
+    """
+
+    def __init__(
+        self,
+        params: TrackingParams,
+        options: SolverOptions | None = None,
+        tuning: MpcMheTuning | None = None,
+        problem: MpcMheProblem | None = None,
+    ) -> None:
+        self.params = params
+        self.options = options or SolverOptions()
+        self.tuning = tuning or (problem.tuning if problem is not None else MpcMheTuning())
+        if problem is not None and problem.params != params:
+            raise ValueError("problem was built for other parameters")
+        self.problem = problem or MpcMheProblem(params, self.tuning)
+        self._lock = threading.Lock()
+        self._history: deque[Measurement] = deque(maxlen=params.past_horizon + 1)
+        self._prev: _Solution | None = None
+        self._rng = np.random.default_rng(self.options.seed)
+        #: the MinMaxResult of the last attempt of the last step (diagnostics).
+        self.last_solver_result: MinMaxResult | None = None
+        self._psi_unwrapped: list[FloatArray] = []
+        self._prev_first_input: FloatArray | None = None
+
+    # ------------------------------------------------------------------------------------ public
+
+    def reset(self) -> None:
+        """Forget all measurements and plans."""
+        with self._lock:
+            self._history.clear()
+            self._psi_unwrapped.clear()
+            self._prev = None
+            self._prev_first_input = None
+            self._rng = np.random.default_rng(self.options.seed)
+            self.last_solver_result = None
+
+    def step(self, measurement: Measurement) -> PlanResult:
+        """Consume y_k and u_{k-1}; return u_k and the estimates (never raises on a valid Measurement)."""
+        t0 = time.perf_counter()
+        with self._lock:
+            if measurement.n_aircraft != self.params.n_aircraft:
+                return PlanResult(status=PlanStatus.FAILED,
+                                  roll_commands_rad=measurement.uav_states[:, 3].copy(),
+                                  solve_time_s=time.perf_counter() - t0)
+            self._append(measurement)
+            if len(self._history) < self.params.past_horizon + 1:
+                return PlanResult(status=PlanStatus.WARMING_UP, roll_commands_rad=None,
+                                  solve_time_s=time.perf_counter() - t0)
+            try:
+                return self._solve_step(t0)
+            except Exception:  # noqa: BLE001 - the daemon must never see an exception from a step
+                self._prev = None
+                return PlanResult(status=PlanStatus.FAILED,
+                                  roll_commands_rad=np.clip(measurement.uav_states[:, 3],
+                                                            -self.params.max_roll_rad, self.params.max_roll_rad),
+                                  solve_time_s=time.perf_counter() - t0)
+
+    # ----------------------------------------------------------------------------------- window
+
+    def _append(self, m: Measurement) -> None:
+        psi = m.uav_states[:, 2].copy()
+        if self._psi_unwrapped:
+            last = self._psi_unwrapped[-1]
+            psi = last + np.remainder(psi - last + math.pi, TWO_PI) - math.pi
+        self._history.append(m)
+        self._psi_unwrapped.append(psi)
+        if len(self._psi_unwrapped) > self._history.maxlen:  # type: ignore[operator]
+            self._psi_unwrapped.pop(0)
+
+    def _window(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(p, origin (2,), heading offsets (N,), y window (L+1, 4N+2)) in the solver's frame."""
+        n = self.params.n_aircraft
+        hist = list(self._history)
+        psi = np.array(self._psi_unwrapped)  # (L+1, N)
+        offsets = TWO_PI * np.round(psi[0] / TWO_PI)
+        origin = hist[0].target_position_m.copy()
+        ys = np.empty((len(hist), self.problem.ny))
+        for i, m in enumerate(hist):
+            uav = m.uav_states.copy()
+            uav[:, 0] -= origin[0]
+            uav[:, 1] -= origin[1]
+            uav[:, 2] = psi[i] - offsets
+            ys[i, : 4 * n] = uav.reshape(-1)
+            ys[i, 4 * n:] = m.target_position_m - origin
+        # u_{k-L..k-1} is the input applied over [l, l+1], reported with measurement l + 1
+        u_past = np.array([m.applied_roll_input_rad for m in hist[1:]])
+        p = np.concatenate([u_past.reshape(-1), ys.reshape(-1)])
+        return p, origin, offsets, ys
+
+    # ------------------------------------------------------------------------------------ starts
+
+    def _interior_u(self, u: FloatArray) -> FloatArray:
+        ub = self.params.max_roll_rad * (1.0 - self.tuning.interior_margin)
+        return np.clip(u, -ub, ub)
+
+    def _feasible_z(self, x0: FloatArray, d: FloatArray, w: FloatArray) -> FloatArray:
+        """Pull (x_{k-L}, d, w) strictly inside D and W (sequentially along the target's velocity)."""
+        pr = self.params
+        n = pr.n_aircraft
+        marg = self.tuning.interior_margin
+        x0 = x0.copy()
+        vmax = pr.max_target_speed_mps * (1.0 - 2 * marg)
+        v = x0[4 * n + 2: 4 * n + 4]
+        sp = float(np.hypot(*v))
+        if sp > vmax:
+            v = v * (vmax / sp)
+            x0[4 * n + 2: 4 * n + 4] = v
+        dbar = pr.max_target_accel_mps2 * (1.0 - marg)
+        vbar = pr.max_target_speed_mps * (1.0 - marg)
+        ts = pr.sample_period_s
+        d = d.reshape(-1, 2).copy()
+        vel = v.copy()
+        for i in range(d.shape[0]):
+            di = np.clip(d[i], -dbar, dbar)
+            nv = vel + ts * di
+            s = float(np.hypot(*nv))
+            if s > vbar:
+                di = np.clip((nv * (vbar / s) - vel) / ts, -dbar, dbar)
+                nv = vel + ts * di
+                s2 = float(np.hypot(*nv))
+                if s2 > vbar:  # box-limited: decelerate along -v as far as the box allows
+                    di = np.clip(-vel / max(float(np.hypot(*vel)), 1e-9) * dbar, -dbar, dbar)
+                    nv = vel + ts * di
+            d[i] = di
+            vel = nv
+        wmax = pr.max_wind_mps * (1.0 - marg)
+        ws = float(np.hypot(*w))
+        if ws > wmax:
+            w = w * (wmax / ws)
+        return np.concatenate([x0, d.reshape(-1), w])
+
+    def _cold_x0(self, ys: FloatArray) -> FloatArray:
+        """x_{k-L} from the first output, target velocity from a least-squares line through the window."""
+        n = self.params.n_aircraft
+        x0 = np.zeros(self.params.state_dim)
+        x0[: 4 * n + 2] = ys[0]
+        tg = ys[:, 4 * n: 4 * n + 2]
+        t = np.arange(tg.shape[0]) * self.params.sample_period_s
+        tc = t - t.mean()
+        vel = (tc @ (tg - tg.mean(axis=0))) / float(tc @ tc)
+        x0[4 * n: 4 * n + 2] = tg.mean(axis=0) - vel * t.mean()
+        x0[4 * n + 2: 4 * n + 4] = vel
+        return x0
+
+    def _warm_start(self, p: FloatArray, ys: FloatArray, origin: FloatArray,
+                    offsets: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:
+        prev = self._prev
+        if prev is None:
+            return None
+        pr = self.params
+        n, nx = pr.n_aircraft, pr.state_dim
+        u_prev, z_prev = prev.u, prev.z
+        x0p = z_prev[:nx]
+        d_prev = z_prev[nx: nx + self.problem.n_d].reshape(-1, 2)
+        w = z_prev[nx + self.problem.n_d:]
+        # advance x_{k-1-L} one step with the applied input u_{k-1-L}; stored in the caller's frame
+        u_applied = p[:n]  # u_{k-L} is the first past input of the new window; need u_{k-1-L}
+        u_first = self._prev_first_input if self._prev_first_input is not None else u_applied
+        x0 = np.asarray(stacked_step(x0p, u_first, d_prev[0], w, pr), dtype=np.float64)
+        # to the new window frame
+        x0[[4 * j for j in range(n)] + [4 * n]] -= origin[0]
+        x0[[4 * j + 1 for j in range(n)] + [4 * n + 1]] -= origin[1]
+        for j in range(n):
+            x0[4 * j + 2] -= offsets[j]
+            # keep the estimated heading on the measured branch
+            x0[4 * j + 2] = ys[0, 4 * j + 2] + (np.remainder(x0[4 * j + 2] - ys[0, 4 * j + 2] + math.pi, TWO_PI)
+                                                - math.pi)
+        d = np.vstack([d_prev[1:], d_prev[-1:]])
+        u = np.vstack([u_prev[1:], u_prev[-1:]])
+        z = self._feasible_z(x0, d.reshape(-1), w)
+        lam = None
+        if prev.lam is not None:
+            lam = self._shift_multipliers(prev.lam)
+        return self._interior_u(u.reshape(-1)), z, lam
+
+    def _shift_multipliers(self, lam: FloatArray) -> FloatArray:
+        n, big_k = self.params.n_aircraft, self.params.future_horizon
+        nuk = big_k * n
+        lu = lam[: 2 * nuk].reshape(2, big_k, n)
+        lu = np.concatenate([lu[:, 1:], lu[:, -1:]], axis=1).reshape(-1)
+        lz = lam[2 * nuk:]
+        nd = self.params.past_horizon + big_k
+        ld = lz[: 5 * nd].reshape(nd, 5)
+        ld = np.vstack([ld[1:], ld[-1:]]).reshape(-1)
+        return np.concatenate([lu, ld, lz[5 * nd:]])
+
+    def _random_start(self, ys: FloatArray, w_guess: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pr = self.params
+        rng = self._rng
+        u = rng.uniform(-0.9, 0.9, size=self.problem.n_u) * pr.max_roll_rad
+        x0 = self._cold_x0(ys)
+        d = rng.uniform(-0.3, 0.3, size=self.problem.n_d) * pr.max_target_accel_mps2
+        w = w_guess + rng.normal(0.0, 0.5, size=2)
+        return u, self._feasible_z(x0, d, w)
+
+    # ------------------------------------------------------------------------------------- solve
+
+    def _solve_step(self, t0: float) -> PlanResult:
+        pr = self.params
+        opts = self.options
+        tun = self.tuning
+        n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
+        p, origin, offsets, ys = self._window()
+        deadline = t0 + opts.time_budget_s
+        base = MinMaxSettings(
+            max_iterations=opts.max_iterations,
+            gradient_tolerance=opts.gradient_tolerance,
+            complementarity_tolerance=opts.complementarity_tolerance,
+            mu_schedule=tun.mu_schedule,  # type: ignore[arg-type]
+            eps_shrink=tun.eps_shrink,
+            eps_max=tun.eps_max,
+            deadline=deadline,
+        )
+        w_guess = np.zeros(2)
+        if self._prev is not None:
+            w_guess = self._prev.z[nx + self.problem.n_d:]
+        starts: list[tuple[FloatArray, FloatArray, FloatArray | None, float]] = []
+        warm = self._warm_start(p, ys, origin, offsets)
+        if warm is not None:
+            starts.append((warm[0], warm[1], warm[2], tun.mu_initial_warm))
+        total_iter = 0
+        attempts = 0
+        first_ok = False
+        best: MinMaxResult | None = None
+        closest: MinMaxResult | None = None
+        for attempt in range(opts.max_attempts):
+            if attempt > 0 and time.perf_counter() >= deadline:
+                break
+            if attempt < len(starts):
+                u0, z0, lam0, mu0 = starts[attempt]
+            elif attempt == len(starts):
+                # cold start from the measurements
+                u_meas = self._interior_u(np.tile(ys[-1, [4 * j + 3 for j in range(n)]], big_k))
+                z0 = self._feasible_z(self._cold_x0(ys), np.zeros(self.problem.n_d), w_guess)
+                u0, lam0, mu0 = u_meas, None, tun.mu_initial_cold
+            else:
+                u0, z0 = self._random_start(ys, w_guess)
+                lam0, mu0 = None, tun.mu_initial_cold
+            res = self.problem.solver.solve(u0, z0, p, replace(base, mu_initial=mu0), multipliers0=lam0)
+            attempts += 1
+            total_iter += res.iterations
+            self.last_solver_result = res
+            if res.converged:
+                best = res
+                first_ok = attempt == 0
+                break
+            if np.all(np.isfinite(res.z)) and (closest is None or res.gradient_norm < closest.gradient_norm):
+                closest = res
+        # the first past input of this window, needed to shift the solution next step
+        first_input = p[:n].copy()
+        if best is not None:
+            lam = np.concatenate([best.lambda_u, best.lambda_z])
+            sol = _Solution(u=best.u.reshape(big_k, n), z=self._to_caller_z(best.z, origin, offsets), lam=lam)
+            self._prev = sol
+            self._prev_first_input = first_input
+            return self._result(PlanStatus.CONVERGED, best.u, best.z, p, origin, offsets, total_iter,
+                                attempts, first_ok, t0)
+        if self._prev is None:
+            return PlanResult(
+                status=PlanStatus.FAILED,
+                roll_commands_rad=np.clip(ys[-1, [4 * j + 3 for j in range(n)]], -pr.max_roll_rad,
+                                          pr.max_roll_rad),
+                iterations=total_iter, attempts=attempts, solve_time_s=time.perf_counter() - t0,
+            )
+        # FALLBACK: the commands are the previous plan shifted (its first element is u*_{k|k-1}); the
+        # estimates come from the attempt that got closest to stationarity (it uses the new data), or
+        # from the shifted previous solution.
+        assert warm is not None
+        z_fb = closest.z if closest is not None else warm[1]
+        u_plan = np.vstack([self._prev.u[1:], self._prev.u[-1:]])
+        self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None)
+        self._prev_first_input = first_input
+        return self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets, total_iter,
+                            attempts, False, t0, cost_valid=False)
+
+    def _to_caller_z(self, z: FloatArray, origin: FloatArray, offsets: FloatArray) -> FloatArray:
+        n = self.params.n_aircraft
+        out = z.copy()
+        for j in range(n):
+            out[4 * j] += origin[0]
+            out[4 * j + 1] += origin[1]
+            out[4 * j + 2] += offsets[j]
+        out[4 * n] += origin[0]
+        out[4 * n + 1] += origin[1]
+        return out
+
+    def _to_caller_states(self, states: FloatArray, origin: FloatArray, offsets: FloatArray) -> FloatArray:
+        n = self.params.n_aircraft
+        out = states.copy()
+        for j in range(n):
+            out[:, 4 * j] += origin[0]
+            out[:, 4 * j + 1] += origin[1]
+            out[:, 4 * j + 2] += offsets[j]
+        out[:, 4 * n] += origin[0]
+        out[:, 4 * n + 1] += origin[1]
+        return out
+
+    def _result(self, status: PlanStatus, u: FloatArray, z: FloatArray, p: FloatArray, origin: FloatArray,
+                offsets: FloatArray, iterations: int, attempts: int, first_ok: bool, t0: float,
+                cost_valid: bool = True) -> PlanResult:
+        pr = self.params
+        n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
+        states, cost = self.problem.trajectory(u, z, p)
+        states = self._to_caller_states(states, origin, offsets)
+        d = z[nx: nx + self.problem.n_d].reshape(-1, 2)
+        plan = np.clip(u.reshape(big_k, n), -pr.max_roll_rad, pr.max_roll_rad)
+        return PlanResult(
+            status=status,
+            roll_commands_rad=plan[0].copy(),
+            planned_roll_commands_rad=plan,
+            state_estimate=states[big_l].copy(),
+            wind_estimate_mps=z[nx + self.problem.n_d:].copy(),
+            worst_case_target_accel_mps2=d[big_l].copy(),
+            estimated_past_states=states[: big_l + 1].copy(),
+            predicted_states=states[big_l:].copy(),
+            cost=cost if cost_valid else float("nan"),
+            iterations=iterations,
+            attempts=attempts,
+            first_attempt_converged=first_ok,
+            solve_time_s=time.perf_counter() - t0,
+        )
