@@ -1,0 +1,595 @@
+"""The daemon: one asyncio.TaskGroup owning the links, the tracker tick loop, the planner worker, the
+MQTT bridge and the recorders. The decisions live in :class:`gcs.tracker.TrackerCore`; this module is
+the imperative shell that executes them.
+
+Tasks (all named): ``rx-<i>`` per endpoint, ``gcs-heartbeat``, ``link-monitor``, ``tracker``, ``mqtt``,
+``stop-watch``, and short-lived ``streams-<sysid>`` / ``take-control-<sysid>`` / ``release-<sysid>``.
+SIGINT/SIGTERM (or :meth:`Daemon.request_stop`) stop the setpoints first, then cancel the tasks,
+flush the logs and close the sockets; the aircraft return to their own loiter when setpoints stop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import signal
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from gcs.config import GcsConfig
+from gcs.detections import Detection
+from gcs.errors import CommandError, PlannerWorkerError
+from gcs.link import MavlinkLink, signing_config_from
+from gcs.mqtt import MqttBridge
+from gcs.planning import PlannerFactory, PlannerWorker, make_planner
+from gcs.recorder import RunLog, TlogWriter
+from gcs.safety import Authority, safe_roll_command
+from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
+from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
+from gcs.vehicle import CAMERA_COMPONENT, VehicleState, reduce
+from mavlink_io import (
+    Address,
+    DatagramTransport,
+    MavlinkCodec,
+    MavlinkMessage,
+    UdpTransport,
+    dialect,
+    parse_address,
+)
+from planner import PlanResult, PlanStatus, TrackingParams
+
+__all__ = ["Daemon", "EndpointOpener"]
+
+log = logging.getLogger("gcs.daemon")
+
+EndpointOpener = Callable[[Address], Awaitable[DatagramTransport]]
+
+
+async def _open_udp(address: Address) -> DatagramTransport:
+    return await UdpTransport.open(address)
+
+
+class _ShutdownRequestedError(Exception):
+    """Raised inside the task group to end it in order."""
+
+
+class Daemon:
+    """The ground-control daemon for the configured aircraft.
+
+    Args:
+        config: validated configuration.
+        planner_factory: builds planners in the worker (tests inject fakes).
+        open_endpoint: opens a datagram endpoint (UDP by default; a MemoryNetwork in unit tests).
+    """
+
+    def __init__(
+        self,
+        config: GcsConfig,
+        *,
+        planner_factory: PlannerFactory = make_planner,
+        open_endpoint: EndpointOpener = _open_udp,
+    ) -> None:
+        self.config = config
+        self.core = TrackerCore(config)
+        self.sysids = tuple(config.engagement.sysids)
+        self.vehicles: dict[int, VehicleState] = {s: VehicleState(s) for s in self.sysids}
+        self.target_heard_s = -float("inf")
+        self.clock = TickClock(config.planner.sample_period_s)
+        self.streamer = SetpointStreamer(config.setpoints.rate_hz)
+        self.worker = PlannerWorker(planner_factory, config.planner.worker)
+        self._open_endpoint = open_endpoint
+        self.link: MavlinkLink | None = None
+        self.tlog: TlogWriter | None = None
+        self.run_log: RunLog | None = None
+        self.mqtt: MqttBridge | None = None
+        self._tg: asyncio.TaskGroup | None = None
+        self._stop = asyncio.Event()
+        self._ticks: asyncio.Queue[tuple[int, int, float]] = asyncio.Queue(maxsize=1)
+        self._detection_arrived = asyncio.Event()
+        self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
+        self._connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
+        self._tick_wall: dict[int, float] = {}
+        self._latency_pending: dict[int, float] = {}
+        self._evasive_started = False
+        self._last_accel_ned = (0.0, 0.0)
+        self._meta_written = False
+        self.ticks_dropped = 0
+        self.events: list[dict[str, Any]] = []
+        self.tick_records: list[dict[str, Any]] = []
+        self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
+        self.ready = asyncio.Event()
+        self.local_addresses: list[Address] = []
+        self.setpoints_sent = 0
+
+    # -- public ----------------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def subscribe_ticks(self) -> asyncio.Queue[dict[str, Any]]:
+        """A queue receiving every tick record (for tests and tools)."""
+        q: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
+        self._tick_listeners.append(q)
+        return q
+
+    def operator_command(self, command: str) -> None:
+        for ev in self.core.operator_command(command):
+            self._event(ev)
+        if command == "disengage":
+            self._release_all()
+
+    def stats(self) -> dict[str, Any]:
+        link = self.link
+        return {
+            "codec": dataclasses.asdict(link.codec.stats) if link else {},
+            "link": {k: v for k, v in dataclasses.asdict(link.stats).items() if k != "unknown_systems"}
+            if link
+            else {},
+            "transports": [dataclasses.asdict(t.stats) for t in link.endpoints] if link else [],
+            "vehicle_rejected": {s: v.rejected for s, v in self.vehicles.items()},
+            "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
+            "ticks_dropped": self.ticks_dropped,
+            "setpoints_sent": self.setpoints_sent,
+        }
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    async def run(self, *, install_signal_handlers: bool = False) -> None:
+        """Run until :meth:`request_stop` (or SIGINT/SIGTERM when installed)."""
+        cfg = self.config
+        endpoints: list[DatagramTransport] = []
+        peers: list[tuple[int, Address]] = []
+        try:
+            for text in cfg.link.listen:
+                endpoints.append(await self._open_endpoint(parse_address(text)))
+            for text in cfg.link.connect:
+                peer = parse_address(text)
+                bind_host = "127.0.0.1" if peer[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
+                endpoints.append(await self._open_endpoint((bind_host, 0)))
+                peers.append((len(endpoints) - 1, peer))
+        except BaseException:
+            for t in endpoints:
+                t.close()
+            raise
+        self.local_addresses = [t.local_address for t in endpoints]
+        signing = signing_config_from(
+            cfg.link.signing_passphrase,
+            cfg.link.signing_key_hex,
+            cfg.link.signing_link_id,
+            cfg.link.signing_required,
+        )
+        codec = MavlinkCodec(
+            cfg.link.gcs_sysid, cfg.link.gcs_compid, signing=signing, on_rejected=self._on_rejected
+        )
+        if cfg.recorder.tlog:
+            self.tlog = TlogWriter(cfg.recorder.tlog)
+        if cfg.recorder.run_log:
+            self.run_log = RunLog(cfg.recorder.run_log)
+        known = (*self.sysids, cfg.engagement.target_sysid)
+        self.link = MavlinkLink(
+            endpoints,
+            codec,
+            known,
+            self._on_message,
+            connect_peers=peers,
+            on_packet=self.tlog.write if self.tlog else None,
+        )
+        if cfg.mqtt.enabled:
+            self.mqtt = MqttBridge(cfg.mqtt, self._on_mqtt_detection, self.operator_command)
+        loop = asyncio.get_running_loop()
+        if install_signal_handlers:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, self.request_stop)
+        self._event(
+            Event("info", "daemon started", {"listen": [f"{h}:{p}" for h, p in self.local_addresses]})
+        )
+        try:
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                for i in range(len(endpoints)):
+                    tg.create_task(self.link.receive_forever(i), name=f"rx-{i}")
+                tg.create_task(self.link.heartbeat_forever(cfg.link.heartbeat_period_s), name="gcs-heartbeat")
+                tg.create_task(self._monitor(), name="link-monitor")
+                tg.create_task(self._tracker(), name="tracker")
+                if self.mqtt is not None:
+                    tg.create_task(self.mqtt.run(), name="mqtt")
+                tg.create_task(self._stop_watch(), name="stop-watch")
+                self.ready.set()
+        except* _ShutdownRequestedError:
+            pass
+        finally:
+            self._tg = None
+            self._shutdown_io()
+            if install_signal_handlers:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    loop.remove_signal_handler(sig)
+
+    async def _stop_watch(self) -> None:
+        await self._stop.wait()
+        # setpoints stop first: nothing is sent after this point except by the closing code
+        self.streamer.stop_all()
+        self._event(Event("info", "shutdown requested: setpoints stopped"))
+        raise _ShutdownRequestedError
+
+    def _shutdown_io(self) -> None:
+        self.streamer.stop_all()
+        if self.mqtt is not None:
+            self.mqtt.publish("status", {"status": "offline"}, retain=True)
+        self.worker.close()
+        if self.run_log is not None:
+            self._event(Event("info", "daemon stopped", {"stats": self.stats()}))
+            self.run_log.close()
+        if self.tlog is not None:
+            self.tlog.close()
+        if self.link is not None:
+            self.link.close()
+
+    def _spawn(self, coro: Awaitable[Any], name: str) -> None:
+        if self._tg is None or self._stop.is_set():
+            if asyncio.iscoroutine(coro):
+                coro.close()
+            return
+        self._tg.create_task(self._guard(coro, name), name=name)
+
+    async def _guard(self, coro: Awaitable[Any], name: str) -> None:
+        try:
+            await coro
+        except (CommandError, OSError) as exc:
+            log.warning("%s failed: %s", name, exc)
+
+    # -- events and records ----------------------------------------------------------------------
+    def _vehicle_time_s(self) -> float | None:
+        times = [t for t in (v.time_boot_ms for v in self.vehicles.values()) if t is not None]
+        return max(times) * 1e-3 if times else None
+
+    def _event(self, ev: Event) -> None:
+        record = {
+            "kind": "event",
+            "t_s": self._vehicle_time_s(),
+            "wall_time": time.time(),
+            "level": ev.level,
+            "what": ev.what,
+            **ev.extra,
+        }
+        self.events.append(record)
+        if len(self.events) > 10_000:
+            del self.events[:1000]
+        level = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}.get(
+            ev.level, logging.INFO
+        )
+        log.log(level, "%s %s", ev.what, ev.extra or "", extra={"event": ev.what})
+        if self.run_log is not None:
+            self.run_log.event(record["t_s"], ev.level, ev.what, **ev.extra)
+        if self.mqtt is not None and ev.level != "info":
+            self.mqtt.publish("events", record)
+
+    def _on_rejected(self, peer: Any, reason: str) -> None:
+        log.debug("dropped datagram from %s: %s", peer, reason)
+
+    # -- inbound ---------------------------------------------------------------------------------
+    def _on_mqtt_detection(self, det: Detection) -> None:
+        if det.sysid not in self.sysids:
+            log.warning("MQTT detection from unknown aircraft %d ignored", det.sysid)
+            return
+        self.core.mqtt_detections[det.sysid] = det
+        self._detection_arrived.set()
+
+    def _on_message(self, msg: MavlinkMessage) -> None:
+        now = time.monotonic()
+        sysid = msg.get_srcSystem()
+        if sysid == self.config.engagement.target_sysid:
+            self.target_heard_s = now
+            return
+        old = self.vehicles[sysid]
+        vs = reduce(old, msg, now)
+        self.vehicles[sysid] = vs
+        if vs.rejected != old.rejected:
+            log.warning("system %d: rejected %s: %s", sysid, msg.get_type(), vs.last_rejection)
+        kind = msg.get_type()
+        component = msg.get_srcComponent()
+        if not self._connected[sysid] and component == 1:
+            self._connected[sysid] = True
+            self._event(Event("info", "aircraft connected", {"sysid": sysid}))
+            if self.config.link.request_streams:
+                self._spawn(self._request_streams(sysid), f"streams-{sysid}")
+        if component == CAMERA_COMPONENT:
+            if vs.detection is not old.detection:
+                self._detection_arrived.set()
+            return
+        if kind == "HEARTBEAT" and vs.heartbeat is not old.heartbeat:
+            self._heartbeat_seen[sysid].set()
+            ev = self.core.on_heartbeat(vs)
+            if ev is not None:
+                self.streamer.stop(sysid)
+                self._event(ev)
+        elif kind == "HOME_POSITION" and vs.home is not None:
+            ev = self.core.learn_origin(self.vehicles)
+            if ev is not None:
+                self._event(ev)
+        elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+            self._on_telemetry(sysid, vs, now)
+
+    def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
+        t = vs.time_boot_ms
+        if t is not None:
+            due = self.streamer.due(sysid, t)
+            if due is not None:
+                self._send_setpoint(sysid, due[0], due[1])
+        if self.core.frame is None:
+            return
+        timeout = self.config.link.link_timeout_s
+        times = [telemetry_time_ms(v) for v in self.vehicles.values() if v.connected(now, timeout)]
+        k = self.clock.update(
+            [t for t in times if t is not None] if all(t is not None for t in times) else []
+        )
+        if k is None:
+            return
+        t_ms = round(k * self.clock.period_ms)
+        if self._ticks.full():
+            self._ticks.get_nowait()
+            self.ticks_dropped += 1
+        self._ticks.put_nowait((k, t_ms, now))
+
+    async def _request_streams(self, sysid: int) -> None:
+        assert self.link is not None
+        lc = self.config.link
+        await self.link.request_streams(
+            sysid, lc.telemetry_rate_hz, timeout_s=lc.command_timeout_s, retries=lc.command_retries
+        )
+
+    # -- monitor ---------------------------------------------------------------------------------
+    async def _monitor(self) -> None:
+        """Wall-clock housekeeping at 2 Hz: link loss/recovery, flushing, status."""
+        timeout = self.config.link.link_timeout_s
+        while True:
+            await asyncio.sleep(0.5)
+            now = time.monotonic()
+            for s, vs in self.vehicles.items():
+                up = vs.connected(now, timeout)
+                if self._connected[s] and not up:
+                    self._connected[s] = False
+                    self.streamer.stop(s)
+                    self._event(
+                        Event(
+                            "warning", "aircraft link lost", {"sysid": s, "silence_s": now - vs.last_heard_s}
+                        )
+                    )
+            if self.tlog is not None:
+                self.tlog.flush()
+            if self.run_log is not None:
+                self.run_log.flush()
+            if self.mqtt is not None:
+                self.mqtt.publish(
+                    "status",
+                    {
+                        "status": "online",
+                        "phase": self.core.phase.value,
+                        "authority": {str(s): a.value for s, a in self.core.authority.items()},
+                        "connected": {str(s): c for s, c in self._connected.items()},
+                    },
+                    retain=True,
+                )
+
+    # -- ticks -----------------------------------------------------------------------------------
+    async def _wait_detections(self, t_ms: int) -> None:
+        """Let the detections of the tick's instant arrive (they follow their aircraft's telemetry)."""
+        wait_s = self.config.engagement.detection_wait_s
+        deadline = time.monotonic() + wait_s
+        period = self.clock.period_ms
+        while True:
+            expecting = [
+                s
+                for s, vs in self.vehicles.items()
+                if vs.detection is not None and t_ms - period - 1 <= vs.detection.time_boot_ms < t_ms
+            ]
+            remaining = deadline - time.monotonic()
+            if not expecting or remaining <= 0.0:
+                return
+            self._detection_arrived.clear()
+            try:
+                await asyncio.wait_for(self._detection_arrived.wait(), remaining)
+            except TimeoutError:
+                return
+
+    async def _tracker(self) -> None:
+        while True:
+            k, t_ms, trigger_wall = await self._ticks.get()
+            await self._wait_detections(t_ms)
+            now = time.monotonic()
+            tick = self.core.prepare_tick(k, t_ms, self.vehicles, now)
+            for ev in tick.events:
+                self._event(ev)
+            if any(ev.what == "disengaged" for ev in tick.events):
+                self._release_all()
+            result: PlanResult | None = None
+            if tick.measurement is not None and tick.spec is not None:
+                try:
+                    if tick.reset:
+                        await self.worker.reset(tick.spec)
+                    result = await self.worker.step(tick.spec, tick.measurement)
+                except PlannerWorkerError as exc:
+                    self._event(Event("error", "planner worker error", {"error": str(exc)}))
+                    result = PlanResult(PlanStatus.FAILED, None)
+            actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
+            self._execute(actions, t_ms, trigger_wall)
+
+    def _execute(self, actions: TickActions, t_ms: int, trigger_wall: float) -> None:
+        for ev in actions.events:
+            self._event(ev)
+        if any(ev.what == "disengaged" for ev in actions.events):
+            self._release_all()
+        for s in actions.release:
+            self.streamer.stop(s)
+        latency: float | None = None
+        for s, roll in actions.commands_mav_rad.items():
+            if self._send_setpoint(s, roll, t_ms):
+                self.streamer.set(s, roll, t_ms)
+                if latency is None:
+                    latency = time.monotonic() - trigger_wall
+        for s in actions.mode_requests:
+            self._spawn(self._take_control(s), f"take-control-{s}")
+        self._evasive(actions, t_ms)
+        record = actions.record
+        record["latency_s"] = latency
+        self._write_tick(record)
+
+    def _evasive(self, actions: TickActions, t_ms: int) -> None:
+        if not self.config.engagement.evasive_target or self.link is None:
+            return
+        if actions.evasive_accel_ned is not None:
+            self._last_accel_ned = actions.evasive_accel_ned
+            self._evasive_started = True
+        if self._evasive_started:  # the target holds the clock once it has had an input: answer every tick
+            n, e = self._last_accel_ned
+            self.link.send(
+                target_acceleration_setpoint(self.config.engagement.target_sysid, n, e, t_ms),
+                self.config.engagement.target_sysid,
+            )
+
+    def _write_tick(self, record: dict[str, Any]) -> None:
+        if self.run_log is not None and not self._meta_written:
+            self._meta_written = True
+            spec = self.core.session.spec if self.core.session is not None else None
+            params = spec.params if spec is not None else TrackingParams.for_aircraft(len(self.sysids))
+            origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
+            self.run_log.meta(origin, list(self.sysids), self.config.planner.kind, dataclasses.asdict(params))
+        if self.run_log is not None:
+            self.run_log.write(record)
+        self.tick_records.append(record)
+        if len(self.tick_records) > 100_000:
+            del self.tick_records[:10_000]
+        for q in self._tick_listeners:
+            q.put_nowait(record)
+        if self.mqtt is not None:
+            base = {"k": record["k"], "t_s": record["t_s"]}
+            self.mqtt.publish(
+                "state",
+                {
+                    **base,
+                    "aircraft": [
+                        {"sysid": s, "east_m": x[0], "north_m": x[1], "psi_rad": x[2], "phi_rad": x[3]}
+                        for s, x in zip(record["sysids"], record["uav_states"], strict=True)
+                    ],
+                    "target_estimate_en_m": record["target_estimate_en_m"],
+                    "fused_target_en_m": record["fused_target_en_m"],
+                    "fused_cov_en_m2": record["fused_cov_en_m2"],
+                },
+            )
+            self.mqtt.publish(
+                "plan",
+                {
+                    **base,
+                    "status": record["status"],
+                    "sysids": record["sysids"],
+                    "roll_cmd_mav_rad": record["roll_cmd_mav_rad"],
+                    "worst_case_accel_en_mps2": record["worst_case_accel_en_mps2"],
+                },
+            )
+            self.mqtt.publish("wind", {**base, "wind_estimate_en_mps": record["wind_estimate_en_mps"]})
+            self.mqtt.publish(
+                "metrics",
+                {
+                    **base,
+                    "solve_time_s": record["solve_time_s"],
+                    "latency_s": record["latency_s"],
+                    "iterations": record["iterations"],
+                    "attempts": record["attempts"],
+                },
+            )
+
+    # -- outbound --------------------------------------------------------------------------------
+    def _may_command(self, sysid: int) -> bool:
+        auth = self.core.authority.get(sysid)
+        vs = self.vehicles[sysid]
+        if auth is Authority.REQUESTING and self.core.profile.needs_prestream:
+            return True
+        return (
+            auth is Authority.CONTROLLED
+            and vs.heartbeat is not None
+            and self.core.profile.in_control_mode(vs.heartbeat.custom_mode)
+        )
+
+    def _send_setpoint(self, sysid: int, roll_mav_rad: float, stamp_ms: int) -> bool:
+        """Send one SET_ATTITUDE_TARGET if (and only if) the safety rules allow it."""
+        if self.link is None or self._stop.is_set() or not self._may_command(sysid):
+            self.streamer.stop(sysid)
+            return False
+        roll = safe_roll_command(roll_mav_rad, self.core.roll_limit_rad)
+        if roll is None:
+            return False
+        attitude = self.vehicles[sysid].attitude
+        yaw = attitude.yaw_rad if attitude is not None else 0.0
+        msg = attitude_setpoint(self.core.profile, sysid, roll, stamp_ms, self.config.setpoints, yaw)
+        sent = self.link.send(msg, sysid)
+        self.setpoints_sent += int(sent)
+        return sent
+
+    async def _take_control(self, sysid: int) -> None:
+        """DO_SET_MODE to our control mode, confirmed by HEARTBEAT (PX4: after a setpoint pre-stream)."""
+        assert self.link is not None
+        cfg = self.config
+        profile = self.core.profile
+        confirmed = False
+        try:
+            if profile.needs_prestream:
+                vs = self.vehicles[sysid]
+                roll = vs.attitude.roll_rad if vs.attitude else 0.0
+                self.streamer.set(sysid, roll, vs.time_boot_ms or 0)
+                await asyncio.sleep(cfg.setpoints.px4_prestream_s)
+            mode = profile.control_mode
+            since = time.monotonic()
+            await self.link.command_long(
+                sysid,
+                dialect.MAV_CMD_DO_SET_MODE,
+                (dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode[0], mode[1]),
+                timeout_s=cfg.link.command_timeout_s,
+                retries=cfg.link.command_retries,
+            )
+            confirmed = await self._await_mode(sysid, mode, cfg.link.mode_confirm_timeout_s, since)
+        except CommandError as exc:
+            log.warning("system %d: mode change failed: %s", sysid, exc)
+        finally:
+            self._event(self.core.mode_request_done(sysid, confirmed))
+            if not confirmed:
+                self.streamer.stop(sysid)
+
+    async def _await_mode(self, sysid: int, mode: tuple[int, int], timeout_s: float, since_s: float) -> bool:
+        """Wait for a HEARTBEAT received after ``since_s`` (wall) that reports ``mode``."""
+        deadline = time.monotonic() + timeout_s
+        seen = self._heartbeat_seen[sysid]
+        while True:
+            hb = self.vehicles[sysid].heartbeat
+            if (
+                hb is not None
+                and hb.received_s >= since_s
+                and self.core.profile.mode_matches(hb.custom_mode, mode)
+            ):
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            seen.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(seen.wait(), remaining)
+
+    def _release_all(self) -> None:
+        """Stop every stream; command the configured fall-back mode if any."""
+        self.streamer.stop_all()
+        mode_name = self.config.safety.disengage_mode
+        if mode_name == "none" or self.link is None:
+            return
+        profile = self.core.profile
+        mode = profile.loiter_mode if mode_name == "loiter" else profile.rtl_mode
+        for s in self.sysids:
+            if self._connected[s]:
+                self._spawn(
+                    self.link.command_long(
+                        s,
+                        dialect.MAV_CMD_DO_SET_MODE,
+                        (dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode[0], mode[1]),
+                        timeout_s=self.config.link.command_timeout_s,
+                        retries=self.config.link.command_retries,
+                    ),
+                    f"release-{s}",
+                )

@@ -1,0 +1,120 @@
+"""Recordings: the .tlog of all MAVLink traffic, the run log (docs/INTERFACES.md section 4) and the
+structured log format.
+
+The .tlog is what MAVProxy and QGroundControl write and pymavlink's ``mavutil.mavlink_connection``
+/ ``mavlogdump.py`` read: for every packet, an 8-byte big-endian timestamp in microseconds since the
+Unix epoch, then the raw packet.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import struct
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["JsonLogFormatter", "RunLog", "TlogWriter", "jsonable"]
+
+RUN_LOG_VERSION = 1
+
+
+class TlogWriter:
+    """Append-only .tlog writer (buffered; :meth:`flush` at least once a second)."""
+
+    def __init__(self, path: str | Path, clock: Any = time.time) -> None:
+        self._file: IO[bytes] = open(path, "ab")  # noqa: SIM115 - closed by close()
+        self._clock = clock
+        self.packets = 0
+
+    def write(self, _direction: str, packet: bytes) -> None:
+        if self._file.closed:
+            return
+        self._file.write(struct.pack(">Q", int(self._clock() * 1e6)) + packet)
+        self.packets += 1
+
+    def flush(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy arrays/scalars as lists/floats and non-finite floats as None."""
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    return value
+
+
+class RunLog:
+    """JSON Lines run log: one ``meta`` line, then ``tick`` and ``event`` lines."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._file: IO[str] = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
+        self.lines = 0
+
+    def write(self, record: dict[str, Any]) -> None:
+        if self._file.closed:
+            return
+        self._file.write(json.dumps(jsonable(record), allow_nan=False, separators=(",", ":")) + "\n")
+        self.lines += 1
+
+    def meta(self, origin: dict[str, float], sysids: list[int], planner: str, params: dict[str, Any]) -> None:
+        self.write(
+            {
+                "kind": "meta",
+                "version": RUN_LOG_VERSION,
+                "origin": origin,
+                "sysids": sysids,
+                "planner": planner,
+                "params": params,
+            }
+        )
+
+    def event(self, t_s: float | None, level: str, what: str, **extra: Any) -> None:
+        self.write(
+            {"kind": "event", "t_s": t_s, "wall_time": time.time(), "level": level, "what": what, **extra}
+        )
+
+    def flush(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+class JsonLogFormatter(logging.Formatter):
+    """One JSON object per log record (structured logs for journald / log shippers)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        out: dict[str, Any] = {
+            "ts": record.created,
+            "level": record.levelname,
+            "logger": record.name,
+            "msg": record.getMessage(),
+        }
+        for key in ("sysid", "event", "tick"):
+            if hasattr(record, key):
+                out[key] = getattr(record, key)
+        if record.exc_info:
+            out["exc"] = self.formatException(record.exc_info)
+        return json.dumps(jsonable(out))

@@ -1,0 +1,501 @@
+"""The tracking core, sans I/O: tick detection on vehicle time, the eq. (8) measurement (aircraft
+states, eq. 5, and the eq. (7) fusion of camera geolocations, each with the covariance of eq. (6)
+computed from its own aircraft's telemetry), and the engagement state machine with its failsafes.
+
+The daemon feeds it vehicle states and planner results and executes the actions it returns (mode
+requests, commands, events); nothing here touches a socket, a clock or the planner worker.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs import frames
+from gcs.config import GcsConfig
+from gcs.detections import Detection
+from gcs.planning import PlannerSpec
+from gcs.safety import Authority, FailureCounter, fresh_detections, safe_roll_command
+from gcs.setpoints import AutopilotProfile, profile_named
+from gcs.vehicle import VehicleState
+from planner import (
+    GeolocationNoise,
+    InvalidMeasurementError,
+    Measurement,
+    PlanResult,
+    PlanStatus,
+    SolverOptions,
+    TrackingParams,
+)
+from planner.geolocation import camera_geolocation_covariance, fuse_geolocations
+
+__all__ = [
+    "DetectionView",
+    "Event",
+    "Phase",
+    "TickActions",
+    "TickClock",
+    "TickInput",
+    "TrackerCore",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class TickClock:
+    """Detects control ticks k (time k T_s) on vehicle time.
+
+    Tick k happens when every aircraft holding the clock has reported telemetry at or after k T_s;
+    each tick is reported once. A vehicle clock that jumps back by more than a minute (reboot of the
+    emulator) restarts the count.
+    """
+
+    def __init__(self, sample_period_s: float) -> None:
+        self.period_ms = sample_period_s * 1000.0
+        self.last_k: int | None = None
+
+    def update(self, times_ms: Sequence[int]) -> int | None:
+        if not times_ms:
+            return None
+        k = int(min(times_ms) // self.period_ms)
+        if self.last_k is None or k > self.last_k or k < self.last_k - 60_000 / self.period_ms:
+            self.last_k = k
+            return k
+        return None
+
+
+def telemetry_time_ms(vs: VehicleState) -> int | None:
+    """Time at which both ATTITUDE and GLOBAL_POSITION_INT are known (the older of the two)."""
+    if vs.attitude is None or vs.position is None:
+        return None
+    return min(vs.attitude.time_boot_ms, vs.position.time_boot_ms)
+
+
+class Phase(enum.Enum):
+    #: not engaged; engages when the conditions hold (auto) or on an operator command.
+    IDLE = "idle"
+    #: we want control of the aircraft and command them whenever the planner has commands.
+    ENGAGED = "engaged"
+    #: disengaged by a failsafe or by the operator; only an operator ``engage`` re-engages.
+    LATCHED = "latched"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    level: str
+    what: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionView:
+    """A detection in the planner frame with its eq. (6) covariance."""
+
+    sysid: int
+    east_m: float
+    north_m: float
+    cov_en_m2: FloatArray
+    age_s: float
+    source: str
+
+
+@dataclass(slots=True)
+class _Session:
+    """One planner run over consecutive ticks for a fixed set of aircraft."""
+
+    sysids: tuple[int, ...]
+    spec: PlannerSpec
+    last_k: int
+    fed: int = 0
+    psi_prev: dict[int, float] = field(default_factory=dict)
+    applied_paper: dict[int, float] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class TickInput:
+    """What to hand to the planner for tick k (``measurement`` None: nothing to plan)."""
+
+    k: int
+    t_ms: int
+    sysids: tuple[int, ...]
+    uav_states: list[list[float]]
+    detections: list[DetectionView]
+    fused_en_m: FloatArray | None
+    fused_cov_m2: FloatArray | None
+    measurement: Measurement | None = None
+    spec: PlannerSpec | None = None
+    reset: bool = False
+    events: list[Event] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class TickActions:
+    """What the daemon must do after planning tick k."""
+
+    commands_mav_rad: dict[int, float] = field(default_factory=dict)
+    mode_requests: list[int] = field(default_factory=list)
+    release: list[int] = field(default_factory=list)
+    evasive_accel_ned: tuple[float, float] | None = None
+    events: list[Event] = field(default_factory=list)
+    record: dict[str, Any] = field(default_factory=dict)
+
+
+class TrackerCore:
+    """Engagement, measurement assembly and failsafes for the configured aircraft."""
+
+    def __init__(self, config: GcsConfig) -> None:
+        self.config = config
+        self.sysids = tuple(config.engagement.sysids)
+        self.profile: AutopilotProfile = profile_named(config.engagement.profile)
+        self.frame: frames.LocalFrame | None = (
+            frames.LocalFrame(
+                frames.GeodeticOrigin(config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m)
+            )
+            if config.origin.is_set
+            else None
+        )
+        self.phase = Phase.IDLE
+        self.operator_engage = False
+        self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
+        self.failures = FailureCounter(config.safety.max_consecutive_failures)
+        self.session: _Session | None = None
+        self.mqtt_detections: dict[int, Detection] = {}
+        p = config.planner
+        self.noise = GeolocationNoise(p.sigma_position_m, p.sigma_altitude_m, math.radians(p.sigma_euler_deg))
+        self.options = SolverOptions(
+            max_iterations=p.max_iterations,
+            max_attempts=p.max_attempts,
+            time_budget_s=p.time_budget_s,
+            seed=p.seed,
+        )
+        self.roll_limit_rad = p.max_roll_rad
+
+    # -- origin ----------------------------------------------------------------------------------
+    def learn_origin(self, vehicles: Mapping[int, VehicleState]) -> Event | None:
+        """Take the first configured aircraft's HOME_POSITION as origin when none is configured."""
+        if self.frame is not None:
+            return None
+        for s in self.sysids:
+            home = vehicles[s].home if s in vehicles else None
+            if home is not None:
+                self.frame = frames.LocalFrame(frames.GeodeticOrigin(home.lat_deg, home.lon_deg, home.alt_m))
+                return Event(
+                    "info", "origin set from HOME_POSITION", {"sysid": s, **self.frame.origin.as_dict()}
+                )
+        return None
+
+    # -- authority -------------------------------------------------------------------------------
+    def on_heartbeat(self, vs: VehicleState) -> Event | None:
+        """Operator override detection: a controlled aircraft left the mode we put it in."""
+        s = vs.sysid
+        hb = vs.heartbeat
+        if hb is None or self.authority.get(s) is not Authority.CONTROLLED:
+            return None
+        if self.profile.in_control_mode(hb.custom_mode):
+            return None
+        self.authority[s] = Authority.OVERRIDDEN
+        return Event(
+            "warning",
+            "mode changed by someone else: stopped commanding this aircraft",
+            {"sysid": s, "custom_mode": hb.custom_mode},
+        )
+
+    def mode_request_done(self, sysid: int, confirmed: bool) -> Event:
+        if self.authority.get(sysid) is Authority.REQUESTING:
+            self.authority[sysid] = Authority.CONTROLLED if confirmed else Authority.STANDBY
+        if confirmed:
+            return Event("info", "control mode confirmed by HEARTBEAT", {"sysid": sysid})
+        return Event("warning", "control mode request failed", {"sysid": sysid})
+
+    def operator_command(self, command: str) -> list[Event]:
+        if command == "engage":
+            self.operator_engage = True
+            if self.phase is Phase.LATCHED:
+                self.phase = Phase.IDLE
+            for s, a in self.authority.items():
+                if a is Authority.OVERRIDDEN:
+                    self.authority[s] = Authority.STANDBY
+            self.failures.reset()
+            return [Event("info", "operator engage")]
+        if command == "disengage":
+            self.operator_engage = False
+            return [Event("info", "operator disengage"), *self._disengage("operator disengage", latch=True)]
+        return [Event("warning", f"unknown operator command {command!r}")]
+
+    def _disengage(self, why: str, latch: bool) -> list[Event]:
+        self.phase = Phase.LATCHED if latch else Phase.IDLE
+        for s, a in self.authority.items():
+            if a in (Authority.CONTROLLED, Authority.REQUESTING):
+                self.authority[s] = Authority.STANDBY
+        self.session = None
+        return [Event("warning", "disengaged", {"reason": why, "latched": latch})]
+
+    def released(self) -> list[int]:
+        return [s for s, a in self.authority.items() if a is not Authority.CONTROLLED]
+
+    # -- measurements ----------------------------------------------------------------------------
+    def _ground_up(self, det: Detection) -> float:
+        assert self.frame is not None
+        return det.alt_m - self.frame.origin.alt_m if math.isfinite(det.alt_m) else 0.0
+
+    def _detection_view(
+        self, det: Detection, vehicles: Mapping[int, VehicleState], t_ms: int
+    ) -> DetectionView | None:
+        assert self.frame is not None
+        east, north, _ = self.frame.enu_from_geodetic(det.lat_deg, det.lon_deg, 0.0)
+        ground = self._ground_up(det)
+        cov = det.cov_en_m2
+        if cov is None:
+            vs = vehicles.get(det.sysid)
+            if vs is None or vs.position is None or vs.attitude is None:
+                return None
+            pos = self.frame.enu_from_geodetic(vs.position.lat_deg, vs.position.lon_deg, vs.position.alt_m)
+            att = vs.attitude
+            try:
+                cov = camera_geolocation_covariance(
+                    np.array(pos),
+                    np.array([east, north]),
+                    self.noise,
+                    aircraft_attitude_ned_rad=np.array([att.roll_rad, att.pitch_rad, att.yaw_rad]),
+                    ground_height_m=ground,
+                )
+            except (InvalidMeasurementError, ValueError):
+                return None
+        return DetectionView(
+            det.sysid,
+            east,
+            north,
+            np.asarray(cov, dtype=np.float64),
+            (t_ms - det.time_boot_ms) * 1e-3,
+            det.source,
+        )
+
+    def _uav_paper_state(self, vs: VehicleState, psi_prev: float | None) -> tuple[list[float], float]:
+        if self.frame is None or vs.position is None or vs.attitude is None:
+            raise InvalidMeasurementError(f"aircraft {vs.sysid} has no position/attitude yet")
+        e, n, u = self.frame.enu_from_geodetic(vs.position.lat_deg, vs.position.lon_deg, vs.position.alt_m)
+        psi = frames.unwrap_angle(psi_prev, frames.paper_heading_from_mav_yaw(vs.attitude.yaw_rad))
+        phi = frames.paper_roll_from_mav(vs.attitude.roll_rad)
+        return [e, n, psi, phi], u
+
+    def ready(self, vs: VehicleState | None, now_s: float) -> bool:
+        """Connected and flying (for engagement and planning)."""
+        return (
+            vs is not None
+            and vs.connected(now_s, self.config.link.link_timeout_s)
+            and vs.flying(self.config.engagement.require_armed)
+        )
+
+    def _params_for(self, sysids: tuple[int, ...], heights: dict[int, float]) -> TrackingParams:
+        p = self.config.planner
+        idx = [self.sysids.index(s) for s in sysids]
+
+        def pick(values: tuple[float, ...], default: list[float]) -> tuple[float, ...]:
+            if len(values) == 0:
+                return tuple(default)
+            if len(values) == 1:
+                return (values[0],) * len(sysids)
+            return tuple(values[i] for i in idx)
+
+        altitudes = pick(p.altitudes_m, [max(5.0, round(heights[s], 1)) for s in sysids])
+        return TrackingParams(
+            airspeeds_mps=pick(p.airspeeds_mps, [15.0] * len(sysids)),
+            altitudes_m=altitudes,
+            roll_bandwidth_per_s=(p.roll_bandwidth_per_s,) * len(sysids),
+            max_roll_rad=p.max_roll_rad,
+            sample_period_s=p.sample_period_s,
+            past_horizon=p.past_horizon,
+            future_horizon=p.future_horizon,
+            noise=self.noise,
+        )
+
+    def prepare_tick(
+        self, k: int, t_ms: int, vehicles: Mapping[int, VehicleState], now_s: float
+    ) -> TickInput:
+        """Assemble the measurement of tick k (or say why there is none)."""
+        events: list[Event] = []
+        tick = TickInput(k, t_ms, (), [], [], None, None, events=events)
+        if self.frame is None:
+            return tick
+        ready = {s: self.ready(vehicles.get(s), now_s) for s in self.sysids}
+        for s in self.sysids:
+            if not ready[s] and self.authority[s] is Authority.REQUESTING:
+                self.authority[s] = Authority.STANDBY
+        # detections: the newest per aircraft from MAVLink or MQTT, no older than the limit
+        candidates: dict[int, Detection] = {}
+        for s in self.sysids:
+            vs = vehicles.get(s)
+            options = [
+                d for d in (vs.detection if vs and ready[s] else None, self.mqtt_detections.get(s)) if d
+            ]
+            if options:
+                candidates[s] = max(options, key=lambda d: d.time_boot_ms)
+        fresh = fresh_detections(candidates.values(), t_ms, self.config.safety.max_detection_age_s)
+        views = [v for v in (self._detection_view(d, vehicles, t_ms) for d in fresh) if v is not None]
+        tick.detections = views
+        if views:
+            try:
+                fused, cov = fuse_geolocations(
+                    np.array([[v.east_m, v.north_m] for v in views]), np.array([v.cov_en_m2 for v in views])
+                )
+                tick.fused_en_m, tick.fused_cov_m2 = fused, cov
+            except InvalidMeasurementError as exc:
+                events.append(Event("warning", "detection fusion failed", {"error": str(exc)}))
+        if tick.fused_en_m is None:
+            if self.session is not None:
+                events.append(
+                    Event(
+                        "warning",
+                        "target not seen (detections stale or missing): "
+                        "commanding stops, aircraft fall back to their own loiter",
+                    )
+                )
+                self.session = None
+            return tick
+        active = tuple(s for s in self.sysids if ready[s] and self.authority[s] is not Authority.OVERRIDDEN)
+        if self.phase is Phase.ENGAGED and len(active) < len(self.sysids):
+            lost = [s for s in self.sysids if s not in active]
+            if self.config.engagement.lost_aircraft_policy == "disengage":
+                events.extend(self._disengage(f"aircraft {lost} unavailable", latch=False))
+        if not active:
+            self.session = None
+            return tick
+        session = self.session
+        if session is None or session.sysids != active or k != session.last_k + 1:
+            heights = {}
+            for s in active:
+                _, up = self._uav_paper_state(vehicles[s], None)
+                heights[s] = up - (self._ground_up(candidates[s]) if s in candidates else 0.0)
+            spec = PlannerSpec(self.config.planner.kind, self._params_for(active, heights), self.options)
+            if session is not None:
+                events.append(
+                    Event(
+                        "info",
+                        "planner restarted",
+                        {"sysids": list(active), "previous": list(session.sysids)},
+                    )
+                )
+            session = _Session(active, spec, k - 1)
+            self.session = session
+            tick.reset = True
+        rows = []
+        applied = []
+        for s in active:
+            row, _ = self._uav_paper_state(vehicles[s], session.psi_prev.get(s))
+            session.psi_prev[s] = row[2]
+            rows.append(row)
+            applied.append(session.applied_paper.get(s, row[3]))
+        tick.sysids = active
+        tick.uav_states = rows
+        tick.spec = session.spec
+        try:
+            tick.measurement = Measurement(
+                np.array(rows), np.asarray(tick.fused_en_m), np.array(applied), tick.fused_cov_m2
+            )
+        except InvalidMeasurementError as exc:
+            events.append(Event("warning", "invalid measurement", {"error": str(exc)}))
+            self.session = None
+            return tick
+        session.last_k = k
+        session.fed += 1
+        session.applied_paper.clear()
+        return tick
+
+    # -- after planning --------------------------------------------------------------------------
+    def finish_tick(
+        self, tick: TickInput, result: PlanResult | None, vehicles: Mapping[int, VehicleState], now_s: float
+    ) -> TickActions:
+        """Failsafes, engagement and the commands of tick k."""
+        actions = TickActions(events=[])
+        all_ready = all(self.ready(vehicles.get(s), now_s) for s in self.sysids)
+        counted = result is not None and result.status is not PlanStatus.WARMING_UP
+        if counted and self.failures.record(result is not None and result.status is PlanStatus.CONVERGED):
+            actions.events.extend(
+                self._disengage(f"{self.failures.consecutive} consecutive planner failures", latch=True)
+            )
+            actions.release = list(self.sysids)
+        want = self.config.engagement.auto_engage or self.operator_engage
+        if self.phase is Phase.IDLE and want and all_ready and tick.fused_en_m is not None:
+            self.phase = Phase.ENGAGED
+            actions.events.append(Event("info", "engaging", {"sysids": list(self.sysids)}))
+        session = self.session
+        commands_paper: list[float] = []
+        if (
+            self.phase is Phase.ENGAGED
+            and result is not None
+            and result.roll_commands_rad is not None
+            and session is not None
+            and tick.sysids == session.sysids
+        ):
+            for j, s in enumerate(tick.sysids):
+                auth = self.authority[s]
+                u = safe_roll_command(float(result.roll_commands_rad[j]), self.roll_limit_rad)
+                if auth is Authority.STANDBY:
+                    self.authority[s] = Authority.REQUESTING
+                    actions.mode_requests.append(s)
+                elif auth is Authority.CONTROLLED and u is not None:
+                    actions.commands_mav_rad[s] = frames.mav_roll_from_paper(u)
+                    session.applied_paper[s] = u
+                    commands_paper.append(u)
+            if self.config.engagement.evasive_target and result.worst_case_target_accel_mps2 is not None:
+                accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
+                if accel.shape == (2,) and np.all(np.isfinite(accel)):
+                    actions.evasive_accel_ned = frames.enu_accel_to_ned(accel)
+        actions.release = sorted(
+            set(actions.release) | {s for s in self.sysids if s not in actions.commands_mav_rad}
+        )
+        actions.record = self._record(tick, result, actions)
+        return actions
+
+    def _record(self, tick: TickInput, result: PlanResult | None, actions: TickActions) -> dict[str, Any]:
+        n = len(tick.sysids)
+        est = None if result is None else result.state_estimate
+        commanded = [s for s in tick.sysids if s in actions.commands_mav_rad]
+        roll_mav = (
+            [actions.commands_mav_rad[s] for s in tick.sysids]
+            if commanded == list(tick.sysids) and n
+            else None
+        )
+        return {
+            "kind": "tick",
+            "k": tick.k,
+            "t_s": tick.t_ms * 1e-3,
+            "engaged": bool(commanded),
+            "phase": self.phase.value,
+            "sysids": list(tick.sysids),
+            "commanded_sysids": commanded,
+            "uav_states": tick.uav_states,
+            "detections": [
+                {
+                    "sysid": d.sysid,
+                    "east_m": d.east_m,
+                    "north_m": d.north_m,
+                    "cov_en_m2": d.cov_en_m2,
+                    "age_s": d.age_s,
+                    "source": d.source,
+                }
+                for d in tick.detections
+            ],
+            "fused_target_en_m": tick.fused_en_m,
+            "fused_cov_en_m2": tick.fused_cov_m2,
+            "state_estimate": est,
+            "target_estimate_en_m": None if est is None or len(est) < 4 * n + 2 else est[4 * n : 4 * n + 2],
+            "wind_estimate_en_mps": None if result is None else result.wind_estimate_mps,
+            "worst_case_accel_en_mps2": None if result is None else result.worst_case_target_accel_mps2,
+            "roll_cmd_paper_rad": None
+            if roll_mav is None
+            else [frames.paper_roll_from_mav(r) for r in roll_mav],
+            "roll_cmd_mav_rad": roll_mav,
+            "status": "no_measurement" if result is None else result.status.value,
+            "iterations": 0 if result is None else result.iterations,
+            "attempts": 0 if result is None else result.attempts,
+            "solve_time_s": 0.0 if result is None else result.solve_time_s,
+            "first_attempt_converged": False if result is None else result.first_attempt_converged,
+            "latency_s": None,
+        }
