@@ -1,0 +1,156 @@
+"""The min-max interior-point solver against independently computed saddle points."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize
+
+from planner.minmax import MinMaxProblem, MinMaxSettings, MinMaxStatus
+
+
+def _box_qp_problem(a: np.ndarray, b: np.ndarray, c: np.ndarray, ga: np.ndarray, gc: np.ndarray,
+                    bound: float) -> MinMaxProblem:
+    nu, nz = a.shape[0], c.shape[0]
+    u, z = ca.SX.sym("u", nu), ca.SX.sym("z", nz)
+    f = 0.5 * ca.mtimes([u.T, ca.DM(a), u]) + ca.mtimes([u.T, ca.DM(b), z]) \
+        - 0.5 * ca.mtimes([z.T, ca.DM(c), z]) + ca.dot(ca.DM(ga), u) + ca.dot(ca.DM(gc), z)
+    return MinMaxProblem(u, z, f, ca.vertcat(bound - u, bound + u), ca.vertcat(bound - z, bound + z),
+                         compile="none")
+
+
+def _nested_saddle(a: np.ndarray, b: np.ndarray, c: np.ndarray, ga: np.ndarray, gc: np.ndarray,
+                   bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """Independent answer: min_u phi(u), phi(u) = max_z f (a box-constrained concave QP), by L-BFGS-B
+    in both levels; the envelope theorem gives grad phi = A u + B z*(u) + a."""
+    nz = c.shape[0]
+    zb = [(-bound, bound)] * nz
+
+    def inner(u: np.ndarray) -> np.ndarray:
+        def neg(z: np.ndarray) -> tuple[float, np.ndarray]:
+            val = u @ b @ z - 0.5 * z @ c @ z + gc @ z
+            return -val, -(b.T @ u - c @ z + gc)
+        return np.asarray(minimize(neg, np.zeros(nz), jac=True, bounds=zb, method="L-BFGS-B",
+                                   options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 2000}).x)
+
+    def phi(u: np.ndarray) -> tuple[float, np.ndarray]:
+        z = inner(u)
+        val = 0.5 * u @ a @ u + u @ b @ z - 0.5 * z @ c @ z + ga @ u + gc @ z
+        return val, a @ u + b @ z + ga
+
+    res = minimize(phi, np.zeros(a.shape[0]), jac=True, bounds=[(-bound, bound)] * a.shape[0],
+                   method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 2000})
+    return np.asarray(res.x), inner(np.asarray(res.x))
+
+
+def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
+    m = rng.normal(size=(n, n))
+    return m @ m.T + 0.5 * np.eye(n)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), nu=st.integers(1, 4), nz=st.integers(1, 4))
+def test_convex_concave_box_qp_matches_nested_optimisation(seed: int, nu: int, nz: int) -> None:
+    rng = np.random.default_rng(seed)
+    a, c = _spd(rng, nu), _spd(rng, nz)
+    b = rng.normal(size=(nu, nz))
+    ga, gc = rng.normal(size=nu) * 3, rng.normal(size=nz) * 3
+    prob = _box_qp_problem(a, b, c, ga, gc, 1.0)
+    res = prob.solve(np.zeros(nu), np.zeros(nz), settings=MinMaxSettings(gradient_tolerance=1e-9,
+                                                                         complementarity_tolerance=1e-9))
+    assert res.status is MinMaxStatus.CONVERGED
+    u_ref, z_ref = _nested_saddle(a, b, c, ga, gc, 1.0)
+    np.testing.assert_allclose(res.u, u_ref, atol=2e-5)
+    np.testing.assert_allclose(res.z, z_ref, atol=2e-5)
+    assert res.gradient_norm <= 1e-9 and res.complementarity <= 1e-9
+    assert res.eps_u <= 1e-6 and res.eps_z <= 1e-6
+
+
+def test_active_bounds_on_both_players() -> None:
+    # f = (u - 2)^2 + 0.1 u z - (z - 3)^2 on [-1, 1]^2: z* = 1 (3 + 0.05 u > 1), then u* = 1 (1.95 > 1)
+    u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 1)
+    f = (u - 2) ** 2 + 0.1 * u * z - (z - 3) ** 2
+    prob = MinMaxProblem(u, z, f, ca.vertcat(1 - u, 1 + u), ca.vertcat(1 - z, 1 + z), compile="none")
+    res = prob.solve(np.array([0.0]), np.array([0.0]))
+    assert res.converged
+    assert res.u[0] == pytest.approx(1.0, abs=1e-5)
+    assert res.z[0] == pytest.approx(1.0, abs=1e-5)
+    # KKT multipliers of the active upper bounds: grad_u f = 2(u-2) + 0.1 z = -1.9 = -lam_u;
+    # grad_z f = 0.1 u - 2 (z - 3) = 4.1 = lam_z
+    assert res.lambda_u[0] == pytest.approx(1.9, rel=1e-3)
+    assert res.lambda_z[0] == pytest.approx(4.1, rel=1e-3)
+    assert res.objective == pytest.approx(1.0 + 0.1 - 4.0, abs=1e-4)
+
+
+def _double_well() -> tuple[MinMaxProblem, ca.Function]:
+    # f = u^4/4 - u^2/2 - z^4/4 + z^2/2 + u z / 10: stationary points near u, z in {0, +-1}; the local
+    # min-max points are the ones with u ~ +-1 (f_uu = 3u^2 - 1 > 0) and z ~ +-1 (f_zz = 1 - 3z^2 < 0).
+    u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 1)
+    f = u**4 / 4 - u**2 / 2 - z**4 / 4 + z**2 / 2 + u * z / 10
+    grad = ca.Function("g", [u, z], [ca.gradient(f, ca.vertcat(u, z)), ca.hessian(f, ca.vertcat(u, z))[0]])
+    prob = MinMaxProblem(u, z, f, ca.vertcat(3 - u, 3 + u), ca.vertcat(3 - z, 3 + z), compile="none")
+    return prob, grad
+
+
+def test_nonconvex_nonconcave_finds_local_minmax_where_newton_does_not() -> None:
+    prob, grad = _double_well()
+    # plain Newton on the gradient from near the origin converges to the stationary point near (0, 0),
+    # which is a local max in u and a local min in z: not a local min-max
+    v = np.array([0.1, 0.1])
+    for _ in range(50):
+        g, h = grad(v[:1], v[1:])
+        v = v - np.linalg.solve(np.asarray(h), np.asarray(g).ravel())
+    g, h = grad(v[:1], v[1:])
+    assert np.linalg.norm(np.asarray(g)) < 1e-12 and np.max(np.abs(v)) < 0.2
+    h = np.asarray(h)
+    assert h[0, 0] < 0.0 and h[1, 1] > 0.0
+    # the interior-point method with inertia control from the same start does not stop there
+    res = prob.solve(np.array([0.1]), np.array([0.1]))
+    assert res.converged
+    assert abs(abs(res.u[0]) - 1.0) < 0.1 and abs(abs(res.z[0]) - 1.0) < 0.1
+    g, h = grad(res.u, res.z)
+    h = np.asarray(h)
+    assert np.max(np.abs(np.asarray(g))) < 1e-4
+    assert h[0, 0] > 0.0 and h[1, 1] < 0.0
+
+
+def test_infeasible_start_and_statuses() -> None:
+    prob, _ = _double_well()
+    res = prob.solve(np.array([5.0]), np.array([0.0]))
+    assert res.status is MinMaxStatus.INFEASIBLE_START and not res.converged
+    res = prob.solve(np.array([0.5]), np.array([0.5]), settings=MinMaxSettings(max_iterations=1))
+    assert res.status is MinMaxStatus.MAX_ITERATIONS and res.iterations == 1
+
+
+def test_unconstrained_and_parametrised() -> None:
+    u, z, p = ca.SX.sym("u", 2), ca.SX.sym("z", 1), ca.SX.sym("p", 3)
+    f = ca.sumsqr(u - p[:2]) - (z - p[2]) ** 2 + u[0] * z
+    prob = MinMaxProblem(u, z, f, parameters=p, compile="none")
+    pv = np.array([1.0, -2.0, 0.5])
+    res = prob.solve(np.zeros(2), np.zeros(1), pv)
+    assert res.converged
+    # stationarity: 2(u - p) + (z, 0) = 0, -2 (z - p3) + u0 = 0
+    m = np.array([[2.0, 0.0, 1.0], [0.0, 2.0, 0.0], [1.0, 0.0, -2.0]])
+    rhs = np.array([2 * pv[0], 2 * pv[1], -2 * pv[2]])
+    np.testing.assert_allclose(np.concatenate([res.u, res.z]), np.linalg.solve(m, rhs), atol=1e-8)
+
+
+def test_compiled_matches_sx() -> None:
+    rng = np.random.default_rng(5)
+    a, c = _spd(rng, 3), _spd(rng, 2)
+    b = rng.normal(size=(3, 2))
+    ga, gc = rng.normal(size=3), rng.normal(size=2)
+    u, z = ca.SX.sym("u", 3), ca.SX.sym("z", 2)
+    f = 0.5 * ca.mtimes([u.T, ca.DM(a), u]) + ca.mtimes([u.T, ca.DM(b), z]) \
+        - 0.5 * ca.mtimes([z.T, ca.DM(c), z]) + ca.dot(ca.DM(ga), u) + ca.dot(ca.DM(gc), z)
+    cons_u, cons_z = ca.vertcat(1 - u, 1 + u), ca.vertcat(1 - z, 1 + z)
+    sx = MinMaxProblem(u, z, f, cons_u, cons_z, compile="none")
+    cc = MinMaxProblem(u, z, f, cons_u, cons_z, compile="auto", name="test_qp")
+    r1 = sx.solve(np.zeros(3), np.zeros(2))
+    r2 = cc.solve(np.zeros(3), np.zeros(2))
+    assert r1.converged and r2.converged
+    np.testing.assert_allclose(r1.u, r2.u, atol=1e-9)
+    np.testing.assert_allclose(r1.z, r2.z, atol=1e-9)
