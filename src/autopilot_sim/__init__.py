@@ -18,20 +18,29 @@ from autopilot_sim.autopilot.guidance import orbit_loop_targets
 from autopilot_sim.camera import CameraConfig, GimbalCamera
 from autopilot_sim.messages import AircraftState, Detection, LoopTargets, TargetState
 from autopilot_sim.target import (
+    CASUAL_DRIVE_CSV,
+    CasualDriverConfig,
+    CasualDriverTarget,
     ConstantVelocityConfig,
     ConstantVelocityTarget,
     EvasiveConfig,
     EvasiveTarget,
+    ReplayConfig,
+    ReplayTarget,
     TargetBehaviour,
     TargetLimits,
 )
+from autopilot_sim.wind import Wind, WindConfig
 
 __all__ = [
+    "CASUAL_DRIVE_CSV",
     "ROLL_TIME_CONSTANT_S",
     "Aircraft",
     "AircraftConfig",
     "AircraftState",
     "CameraConfig",
+    "CasualDriverConfig",
+    "CasualDriverTarget",
     "ConstantVelocityConfig",
     "ConstantVelocityTarget",
     "Detection",
@@ -39,10 +48,14 @@ __all__ = [
     "EvasiveTarget",
     "GimbalCamera",
     "LoopTargets",
+    "ReplayConfig",
+    "ReplayTarget",
     "RollIdentification",
     "TargetBehaviour",
     "TargetLimits",
     "TargetState",
+    "Wind",
+    "WindConfig",
     "identify_roll_time_constant",
     "orbit_loop_targets",
 ]

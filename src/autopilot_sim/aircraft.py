@@ -220,7 +220,7 @@ class _SixDofCore:
             point.elevator_rad - level.elevator_rad + gains.pitch_kd * point.q_radps
         ) / (gains.pitch_kp)
         self.ap.reset(
-            roll_integral=(point.aileron_rad + gains.roll_kd * point.p_radps) / gains.roll_ki,
+            roll_integral=point.aileron_rad / gains.roll_rate_ki,
             altitude_integral=(q_term - level.pitch_rad) / gains.altitude_ki,
             speed_integral=(point.throttle - level.throttle) / gains.airspeed_ki,
             sideslip_integral=point.rudder_rad / gains.sideslip_ki,
@@ -259,7 +259,9 @@ class _SixDofCore:
             + af.wind_e
         )
         va = math.sqrt(u * u + v * v + w * w)
-        c = self.ap.update(t, h, math.atan2(ve, vn), roll, pitch, x[10], x[11], -x[2], va, math.asin(v / va))
+        q, r = x[11], x[12]
+        phidot = x[10] + math.tan(pitch) * (q * math.sin(roll) + r * math.cos(roll))
+        c = self.ap.update(t, h, math.atan2(ve, vn), roll, pitch, phidot, q, -x[2], va, math.asin(v / va))
         self.roll_cmd_rad = self.ap.last_roll_cmd_rad
         self.throttle = c.throttle
         af.step(h, c.aileron_rad, c.elevator_rad, c.rudder_rad, c.throttle)

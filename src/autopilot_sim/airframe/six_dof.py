@@ -25,6 +25,7 @@ Also here: :func:`trim`, the equilibrium of a level wings-level flight or coordi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +60,87 @@ def euler_from_quaternion(e0: float, e1: float, e2: float, e3: float) -> tuple[f
     return roll, pitch, yaw
 
 
+_Deriv = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]
+
+
+def _make_derivatives(
+    params: AirframeParams,
+) -> Callable[[list[float], float, float, float, float, float, float, float], _Deriv]:
+    """Build the state-derivative function with every constant bound in its closure (speed)."""
+    pr = params
+    m = pr.mass_kg
+    g = pr.gravity_mps2
+    half_rho_s = 0.5 * pr.air_density_kgpm3 * pr.wing_area_m2
+    b, c = pr.wing_span_m, pr.wing_chord_m
+    k_prop = 0.5 * pr.air_density_kgpm3 * pr.prop_area_m2 * pr.prop_coefficient
+    k_motor = pr.k_motor_mps
+    k_ind = 1.0 / (math.pi * pr.oswald_efficiency * pr.aspect_ratio)
+    g1, g2, g3, g4, g5, g6, g7, g8 = pr.inertia_gammas()
+    inv_jy = 1.0 / pr.jy_kgm2
+    inv_m = 1.0 / m
+    a0, mm = pr.stall_alpha_rad, pr.stall_blend_rate
+    cl0, cla, clq, clde = pr.c_l_0, pr.c_l_alpha, pr.c_l_q * c, pr.c_l_delta_e
+    cdp, cdq, cdde = pr.c_d_p, pr.c_d_q * c, pr.c_d_delta_e
+    cyb, cyp, cyr, cyda, cydr = pr.c_y_beta, pr.c_y_p * b, pr.c_y_r * b, pr.c_y_delta_a, pr.c_y_delta_r
+    clb, clp, clr = pr.c_ell_beta * b, pr.c_ell_p * b * b, pr.c_ell_r * b * b
+    clda, cldr = pr.c_ell_delta_a * b, pr.c_ell_delta_r * b
+    cm0, cma, cmq, cmde = pr.c_m_0 * c, pr.c_m_alpha * c, pr.c_m_q * c * c, pr.c_m_delta_e * c
+    cnb, cnp, cnr = pr.c_n_beta * b, pr.c_n_p * b * b, pr.c_n_r * b * b
+    cnda, cndr = pr.c_n_delta_a * b, pr.c_n_delta_r * b
+    sqrt, atan2, asin, exp = math.sqrt, math.atan2, math.asin, math.exp
+
+    def f(
+        x: list[float], da: float, de: float, dr: float, dt: float, wn: float, we: float, wd: float
+    ) -> _Deriv:
+        _, _, _, u, v, w, e0, e1, e2, e3, p, q, r = x
+        e00, e11, e22, e33 = e0 * e0, e1 * e1, e2 * e2, e3 * e3
+        e1e2, e3e0, e1e3, e2e0, e2e3, e1e0 = e1 * e2, e3 * e0, e1 * e3, e2 * e0, e2 * e3, e1 * e0
+        r31 = 2.0 * (e1e3 - e2e0)
+        r32 = 2.0 * (e2e3 + e1e0)
+        r33 = e00 - e11 - e22 + e33
+        uw2 = u * u + w * w
+        va2 = uw2 + v * v
+        va = sqrt(va2)
+        uw = sqrt(uw2)
+        ca, sa = u / uw, w / uw
+        alpha = atan2(w, u)
+        beta = asin(v / va)
+        h2 = 0.5 / va
+        ph, qh, rh = p * h2, q * h2, r * h2
+        qbs = half_rho_s * va2
+        em = exp(-mm * (alpha - a0))
+        ep = exp(mm * (alpha + a0))
+        sigma = (1.0 + em + ep) / ((1.0 + em) * (1.0 + ep))
+        cl_lin = cl0 + cla * alpha
+        flat = (2.0 if alpha >= 0.0 else -2.0) * sa * sa * ca
+        lift = (1.0 - sigma) * cl_lin + sigma * flat + clq * qh + clde * de
+        drag = cdp + cl_lin * cl_lin * k_ind + cdq * qh + cdde * de
+        kd = k_motor * dt
+        fx = qbs * (lift * sa - drag * ca) + k_prop * (kd * kd - va2)
+        fz = -qbs * (drag * sa + lift * ca)
+        fy = qbs * (cyb * beta + cyp * ph + cyr * rh + cyda * da + cydr * dr)
+        ell = qbs * (clb * beta + clp * ph + clr * rh + clda * da + cldr * dr)
+        mom = qbs * (cm0 + cma * alpha + cmq * qh + cmde * de)
+        n = qbs * (cnb * beta + cnp * ph + cnr * rh + cnda * da + cndr * dr)
+        return (
+            (e00 + e11 - e22 - e33) * u + 2.0 * ((e1e2 - e3e0) * v + (e1e3 + e2e0) * w) + wn,
+            2.0 * (e1e2 + e3e0) * u + (e00 - e11 + e22 - e33) * v + 2.0 * (e2e3 - e1e0) * w + we,
+            r31 * u + r32 * v + r33 * w + wd,
+            r * v - q * w + fx * inv_m + g * r31,
+            p * w - r * u + fy * inv_m + g * r32,
+            q * u - p * v + fz * inv_m + g * r33,
+            0.5 * (-p * e1 - q * e2 - r * e3),
+            0.5 * (p * e0 + r * e2 - q * e3),
+            0.5 * (q * e0 - r * e1 + p * e3),
+            0.5 * (r * e0 + q * e1 - p * e2),
+            g1 * p * q - g2 * q * r + g3 * ell + g4 * n,
+            g5 * p * r - g6 * (p * p - r * r) + mom * inv_jy,
+            g7 * p * q - g1 * q * r + g4 * ell + g8 * n,
+        )
+
+    return f
+
+
 class SixDofAirframe:
     """The rigid body; ``x`` is the 13-float state list (see module docstring).
 
@@ -67,7 +149,7 @@ class SixDofAirframe:
     """
 
     __slots__ = (
-        "_c",
+        "_f",
         "params",
         "wind_d",
         "wind_e",
@@ -81,20 +163,7 @@ class SixDofAirframe:
         self.params = params
         self.x = list(x)
         self.wind_n = self.wind_e = self.wind_d = 0.0
-        p = params
-        gam = p.inertia_gammas()
-        self._c = (
-            p.mass_kg,
-            p.gravity_mps2,
-            0.5 * p.air_density_kgpm3 * p.wing_area_m2,
-            p.wing_span_m,
-            p.wing_chord_m,
-            0.5 * p.air_density_kgpm3 * p.prop_area_m2 * p.prop_coefficient,
-            p.k_motor_mps,
-            1.0 / (math.pi * p.oswald_efficiency * p.aspect_ratio),
-            gam,
-            p.jy_kgm2,
-        )
+        self._f = _make_derivatives(params)
 
     # -- wind -------------------------------------------------------------------------------
     def set_wind(self, wn: float, we: float, wd: float) -> None:
@@ -145,94 +214,18 @@ class SixDofAirframe:
         self, x: list[float], da: float, de: float, dr: float, dt: float
     ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]:
         """Time derivative of the state ``x`` for held controls (aileron, elevator, rudder, throttle)."""
-        p_ = self.params
-        m, g, half_rho_s, b, c, k_prop, k_motor, k_ind, gam, jy = self._c
-        g1, g2, g3, g4, g5, g6, g7, g8 = gam
-        u, v, w = x[3], x[4], x[5]
-        e0, e1, e2, e3 = x[6], x[7], x[8], x[9]
-        p, q, r = x[10], x[11], x[12]
-        e00, e11, e22, e33 = e0 * e0, e1 * e1, e2 * e2, e3 * e3
-        r11 = e00 + e11 - e22 - e33
-        r12 = 2.0 * (e1 * e2 - e3 * e0)
-        r13 = 2.0 * (e1 * e3 + e2 * e0)
-        r21 = 2.0 * (e1 * e2 + e3 * e0)
-        r22 = e00 - e11 + e22 - e33
-        r23 = 2.0 * (e2 * e3 - e1 * e0)
-        r31 = 2.0 * (e1 * e3 - e2 * e0)
-        r32 = 2.0 * (e2 * e3 + e1 * e0)
-        r33 = e00 - e11 - e22 + e33
-
-        uw2 = u * u + w * w
-        va2 = uw2 + v * v
-        va = math.sqrt(va2)
-        uw = math.sqrt(uw2)
-        ca, sa = u / uw, w / uw
-        alpha = math.atan2(w, u)
-        beta = math.asin(v / va)
-        inv2va = 0.5 / va
-        pn = b * p * inv2va
-        qn = c * q * inv2va
-        rn = b * r * inv2va
-        qbs = half_rho_s * va2
-
-        a0 = p_.stall_alpha_rad
-        mm = p_.stall_blend_rate
-        em = math.exp(-mm * (alpha - a0))
-        ep = math.exp(mm * (alpha + a0))
-        sigma = (1.0 + em + ep) / ((1.0 + em) * (1.0 + ep))
-        cl_lin = p_.c_l_0 + p_.c_l_alpha * alpha
-        flat = 2.0 * (1.0 if alpha >= 0.0 else -1.0) * sa * sa * ca
-        lift = (1.0 - sigma) * cl_lin + sigma * flat + p_.c_l_q * qn + p_.c_l_delta_e * de
-        drag = p_.c_d_p + cl_lin * cl_lin * k_ind + p_.c_d_q * qn + p_.c_d_delta_e * de
-        thrust = k_prop * ((k_motor * dt) ** 2 - va2)
-        fx = qbs * (lift * sa - drag * ca) + thrust
-        fz = -qbs * (drag * sa + lift * ca)
-        fy = qbs * (
-            p_.c_y_beta * beta + p_.c_y_p * pn + p_.c_y_r * rn + p_.c_y_delta_a * da + p_.c_y_delta_r * dr
-        )
-        ell = (
-            qbs
-            * b
-            * (
-                p_.c_ell_beta * beta
-                + p_.c_ell_p * pn
-                + p_.c_ell_r * rn
-                + p_.c_ell_delta_a * da
-                + p_.c_ell_delta_r * dr
-            )
-        )
-        mom = qbs * c * (p_.c_m_0 + p_.c_m_alpha * alpha + p_.c_m_q * qn + p_.c_m_delta_e * de)
-        n = (
-            qbs
-            * b
-            * (p_.c_n_beta * beta + p_.c_n_p * pn + p_.c_n_r * rn + p_.c_n_delta_a * da + p_.c_n_delta_r * dr)
-        )
-        inv_m = 1.0 / m
-        return (
-            r11 * u + r12 * v + r13 * w + self.wind_n,
-            r21 * u + r22 * v + r23 * w + self.wind_e,
-            r31 * u + r32 * v + r33 * w + self.wind_d,
-            r * v - q * w + fx * inv_m + g * r31,
-            p * w - r * u + fy * inv_m + g * r32,
-            q * u - p * v + fz * inv_m + g * r33,
-            0.5 * (-p * e1 - q * e2 - r * e3),
-            0.5 * (p * e0 + r * e2 - q * e3),
-            0.5 * (q * e0 - r * e1 + p * e3),
-            0.5 * (r * e0 + q * e1 - p * e2),
-            g1 * p * q - g2 * q * r + g3 * ell + g4 * n,
-            g5 * p * r - g6 * (p * p - r * r) + mom / jy,
-            g7 * p * q - g1 * q * r + g4 * ell + g8 * n,
-        )
+        return self._f(x, da, de, dr, dt, self.wind_n, self.wind_e, self.wind_d)
 
     def step(self, h: float, da: float, de: float, dr: float, dt: float) -> None:
         """One RK4 step of ``h`` [s] with the controls held; renormalises the quaternion."""
         x = self.x
-        f = self.derivatives
+        f = self._f
         hh = 0.5 * h
-        k1 = f(x, da, de, dr, dt)
-        k2 = f([a + hh * b for a, b in zip(x, k1, strict=True)], da, de, dr, dt)
-        k3 = f([a + hh * b for a, b in zip(x, k2, strict=True)], da, de, dr, dt)
-        k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], da, de, dr, dt)
+        wn, we, wd = self.wind_n, self.wind_e, self.wind_d
+        k1 = f(x, da, de, dr, dt, wn, we, wd)
+        k2 = f([a + hh * b for a, b in zip(x, k1, strict=True)], da, de, dr, dt, wn, we, wd)
+        k3 = f([a + hh * b for a, b in zip(x, k2, strict=True)], da, de, dr, dt, wn, we, wd)
+        k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], da, de, dr, dt, wn, we, wd)
         s = h / 6.0
         y = [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
         nq = 1.0 / math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])

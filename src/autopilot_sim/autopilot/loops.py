@@ -1,7 +1,10 @@
 """Successive-loop-closure autopilot (Beard & McLain, *Small Unmanned Aircraft*, 2012, ch. 6).
 
 Lateral:  course chi --PI--> roll command phi_c (+ feed-forward, limited to the roll limit, 35 deg)
-          roll phi --PD with measured rate p (+ small I)--> aileron delta_a
+          roll phi --P--> roll-rate command p_c = (phi_c - phi) / tau_phi (limited)
+          roll rate p --feed-forward + PI--> aileron delta_a
+            (together a PD on roll with measured-rate damping, plus an integrator; this is the
+            structure of ArduPlane's roll controller, whose RLL2SRV_TCONST is tau_phi)
           sideslip beta --PI--> rudder delta_r (sideslip hold, B&M 6.5.2 first edition)
 Longitudinal: altitude h --PI--> pitch command theta_c (limited)
           pitch theta --PD with measured rate q--> elevator delta_e (about its trim value)
@@ -18,12 +21,13 @@ Gains are designed from the airframe's transfer functions at trim (B&M 5.4 and 6
     pitch:  theta/delta_e = a_theta3 / (s^2 + a_theta1 s + a_theta2)
     speed:  Va/delta_t = a_V2 / (s + a_V1)
 
-The roll loop is placed so that, closed, it behaves like the paper's first-order roll model
-(eq. 2, 1/alpha_phi): because the airframe's roll damping a_phi1 is large (~19 1/s at 15 m/s), a
-proportional gain k_p = (a_phi1 + a_phi2 k_d) / (a_phi2 tau_phi) leaves one dominant pole at about
--1/tau_phi and a fast one near -a_phi1. ``roll_time_constant_s`` (default 0.5 s, the value of
-ArduPlane's RLL2SRV_TCONST default) is the design target; the time constant actually achieved by the
-6-DOF aircraft is identified by :func:`autopilot_sim.aircraft.identify_roll_time_constant`.
+The roll loop is built so that, closed, it behaves like the paper's first-order roll model (eq. 2,
+1/alpha_phi): the rate loop inverts the roll damping with the feed-forward a_phi1 / a_phi2 and is
+stiffened by k_p,rate (closed rate pole at -(a_phi1 + a_phi2 k_p,rate) ~ -35 1/s), so
+phi' ~= p_c = (phi_c - phi) / tau_phi; the rate integrator removes the airframe's steady overbanking
+moment (C_ell_r r, C_ell_beta beta) in turns. ``roll_time_constant_s`` (default 0.5 s, ArduPlane's
+RLL2SRV_TCONST default) is the design target; the time constant actually achieved by the 6-DOF
+aircraft is identified by :func:`autopilot_sim.aircraft.identify_roll_time_constant`.
 
 The course loop (B&M 6.3.2): k_p = 2 zeta omega Vg / g, k_i = omega^2 Vg / g with
 omega = 1 / (tau_phi W_chi), bandwidth separation W_chi = 4 from the roll loop.
@@ -56,7 +60,10 @@ class AutopilotGains:
     """Gains and limits of the successive-loop-closure autopilot (units: control / error unit).
 
     Attributes:
-        roll_kp, roll_ki [rad aileron / rad roll (s)], roll_kd [rad aileron / (rad/s) of p].
+        roll_angle_gain [(rad/s) roll-rate command / rad roll error] (= 1 / tau_phi).
+        roll_rate_limit_radps: limit of the roll-rate command [rad/s].
+        roll_rate_ff [rad aileron / (rad/s)]: feed-forward of the rate command.
+        roll_rate_kp, roll_rate_ki [rad aileron / (rad/s) of rate error (s)].
         course_kp, course_ki [rad roll / rad course (s)].
         sideslip_kp, sideslip_ki [rad rudder / rad sideslip (s)].
         pitch_kp [rad elevator / rad pitch], pitch_kd [rad elevator / (rad/s) of q].
@@ -65,9 +72,11 @@ class AutopilotGains:
         pitch_limit_rad: limit on the altitude loop's pitch command (about trim) [rad].
     """
 
-    roll_kp: float
-    roll_ki: float
-    roll_kd: float
+    roll_angle_gain: float
+    roll_rate_limit_radps: float
+    roll_rate_ff: float
+    roll_rate_kp: float
+    roll_rate_ki: float
     course_kp: float
     course_ki: float
     sideslip_kp: float
@@ -143,9 +152,7 @@ def design_gains(
     qsb = 0.5 * rho * va**2 * p.wing_area_m2 * p.wing_span_m
     a_phi1 = -qsb * c_p_p * p.wing_span_m / (2.0 * va)
     a_phi2 = qsb * c_p_da
-    roll_kd = 0.02
-    roll_kp = (a_phi1 + a_phi2 * roll_kd) / (a_phi2 * roll_time_constant_s)
-    roll_ki = 0.1 * roll_kp
+    rate_kp = 0.1
 
     chi_kp, chi_ki = course_gains(roll_time_constant_s, va, p.gravity_mps2)
 
@@ -172,9 +179,11 @@ def design_gains(
     speed_ki = omega_v**2 / a_v2
     speed_kp = max((2.0 * zeta_v * omega_v - a_v1) / a_v2, 0.0)
     return AutopilotGains(
-        roll_kp=roll_kp,
-        roll_ki=roll_ki,
-        roll_kd=roll_kd,
+        roll_angle_gain=1.0 / roll_time_constant_s,
+        roll_rate_limit_radps=math.radians(60.0),
+        roll_rate_ff=a_phi1 / a_phi2,
+        roll_rate_kp=rate_kp,
+        roll_rate_ki=0.5,
         course_kp=chi_kp,
         course_ki=chi_ki,
         sideslip_kp=1.0,
@@ -243,7 +252,7 @@ class SuccessiveLoopAutopilot:
         self._course = CourseLoop(gains.course_kp, gains.course_ki, roll_limit_rad)
         self._course_active = False
         lim_a = params.aileron_limit_rad
-        self._roll_i = PIController(gains.roll_kp, gains.roll_ki, -lim_a, lim_a)
+        self._roll_i = PIController(gains.roll_rate_kp, gains.roll_rate_ki, -lim_a, lim_a)
         lim_r = params.rudder_limit_rad
         self._sideslip = PIController(gains.sideslip_kp, gains.sideslip_ki, -lim_r, lim_r)
         lim_t = gains.pitch_limit_rad
@@ -272,13 +281,17 @@ class SuccessiveLoopAutopilot:
         course_rad: float,
         roll_rad: float,
         pitch_rad: float,
-        p_radps: float,
+        roll_rate_radps: float,
         q_radps: float,
         altitude_m: float,
         airspeed_mps: float,
         beta_rad: float,
     ) -> ControlSurfaces:
-        """Actuator commands for one step of ``dt_s`` [s] (angles rad, NED/aerospace conventions)."""
+        """Actuator commands for one step of ``dt_s`` [s] (angles rad, NED/aerospace conventions).
+
+        ``roll_rate_radps`` is the Euler roll rate phi' (not the body rate p: they differ in a
+        steady turn by tan(theta) (q sin(phi) + r cos(phi)), and the rate loop must settle at phi' = 0).
+        """
         lim = self.roll_limit_rad
         g = self.gains
         if targets.roll_rad is not None:
@@ -291,8 +304,12 @@ class SuccessiveLoopAutopilot:
             chi_c = targets.course_rad if targets.course_rad is not None else course_rad
             phi_c = self._course.roll_command(chi_c, course_rad, targets.roll_feedforward_rad, dt_s)
         self.last_roll_cmd_rad = phi_c
-        # Roll: PI on the roll error, rate damping from the measured p (no derivative kick).
-        aileron = self._roll_i.update(phi_c - roll_rad, dt_s, self.trim.aileron_rad - g.roll_kd * p_radps)
+        # Roll: rate command from the roll error, then feed-forward + PI on the rate error.
+        lim_p = g.roll_rate_limit_radps
+        p_c = saturate(g.roll_angle_gain * (phi_c - roll_rad), -lim_p, lim_p)
+        aileron = self._roll_i.update(
+            p_c - roll_rate_radps, dt_s, self.trim.aileron_rad + g.roll_rate_ff * p_c
+        )
         rudder = self._sideslip.update(-beta_rad, dt_s, self.trim.rudder_rad)
 
         if targets.pitch_rad is not None:
