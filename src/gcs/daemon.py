@@ -100,6 +100,7 @@ class Daemon:
         self.events: list[dict[str, Any]] = []
         self.tick_records: list[dict[str, Any]] = []
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
+        self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
         self.local_addresses: list[Address] = []
         self.setpoints_sent = 0
@@ -112,6 +113,12 @@ class Daemon:
         """A queue receiving every tick record (for tests and tools)."""
         q: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
         self._tick_listeners.append(q)
+        return q
+
+    def subscribe_events(self) -> asyncio.Queue[dict[str, Any]]:
+        """A queue receiving every event record."""
+        q: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
+        self._event_listeners.append(q)
         return q
 
     def operator_command(self, command: str) -> None:
@@ -253,6 +260,8 @@ class Daemon:
             **ev.extra,
         }
         self.events.append(record)
+        for q in self._event_listeners:
+            q.put_nowait(record)
         if len(self.events) > 10_000:
             del self.events[:1000]
         level = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}.get(

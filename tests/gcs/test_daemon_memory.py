@@ -1,0 +1,229 @@
+"""The daemon against scripted aircraft on the in-memory network: engagement, warm-up, setpoints and
+every failsafe rule, with a fake planner (the numerics are tested in tests/planner)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+import pytest
+from gcs_testkit import GUIDED, LOITER, FakePlanner, ScriptedAircraft
+
+from gcs.config import GcsConfig
+from gcs.daemon import Daemon
+from gcs.planning import PlannerSpec
+from mavlink_io import Address, DatagramTransport, MavlinkCodec, MemoryNetwork, SigningConfig, dialect
+from mavlink_io import signing_key_from_passphrase
+from planner import Planner
+
+TARGET = (20.0, 10.0)
+
+
+class Harness:
+    def __init__(self, overrides: dict[str, dict[str, Any]] | None = None, fail_after: int | None = None,
+                 signing: SigningConfig | None = None) -> None:
+        self.network = MemoryNetwork()
+        base: dict[str, dict[str, Any]] = {
+            "planner": {"worker": "thread"},
+            "link": {"link_timeout_s": 0.4, "command_timeout_s": 0.2, "request_streams": False},
+        }
+        for section, values in (overrides or {}).items():
+            base.setdefault(section, {}).update(values)
+        self.config = GcsConfig().with_overrides(base)
+        self.planners: dict[tuple[int, ...], FakePlanner] = {}
+        self.fail_after = fail_after
+
+        def factory(spec: PlannerSpec) -> Planner:
+            p = FakePlanner(spec.params.n_aircraft, spec.params.past_horizon, fail_after=self.fail_after)
+            self.planners[(spec.params.n_aircraft, len(self.planners))] = p
+            return p
+
+        async def opener(address: Address) -> DatagramTransport:
+            return self.network.open(address)
+
+        self.daemon = Daemon(self.config, planner_factory=factory, open_endpoint=opener)
+        self.aircraft = {
+            1: ScriptedAircraft(self.network, 1, east=-100.0, north=0.0, signing=signing),
+            2: ScriptedAircraft(self.network, 2, east=100.0, north=50.0, up=45.0, signing=signing),
+        }
+        self.ticks = self.daemon.subscribe_ticks()
+        self.events = self.daemon.subscribe_events()
+        self.k = 0
+
+    async def __aenter__(self) -> Harness:
+        self.task = asyncio.create_task(self.daemon.run(), name="daemon")
+        await asyncio.wait_for(self.daemon.ready.wait(), 5)
+        for a in self.aircraft.values():
+            a.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.daemon.request_stop()
+        await asyncio.wait_for(self.task, 5)
+        for a in self.aircraft.values():
+            a.close()
+
+    async def tick(self, target: tuple[float, float] | None = TARGET, only: tuple[int, ...] = (1, 2)) -> dict[str, Any]:
+        """Advance every aircraft by one second and return the daemon's record of that tick."""
+        k = self.k
+        self.k += 1
+        for s in only:
+            a = self.aircraft[s]
+            if k:
+                a.advance(1.0)
+            a.emit(k * 1000, target)
+        while True:
+            record = await asyncio.wait_for(self.ticks.get(), 5)
+            if record["k"] == k:
+                await asyncio.sleep(0)  # let the aircraft tasks take the setpoints just sent
+                return record
+
+    async def event(self, predicate: Callable[[dict[str, Any]], bool]) -> dict[str, Any]:
+        while True:
+            ev = await asyncio.wait_for(self.events.get(), 5)
+            if predicate(ev):
+                return ev
+
+    async def engage(self) -> list[dict[str, Any]]:
+        """Run ticks until both aircraft are commanded."""
+        records = []
+        for _ in range(20):
+            records.append(await self.tick())
+            if records[-1]["commanded_sysids"] == [1, 2]:
+                return records
+        raise AssertionError(f"never engaged: {records[-1]}")
+
+
+@pytest.fixture
+async def harness() -> AsyncIterator[Harness]:
+    async with Harness() as h:
+        yield h
+
+
+async def test_warm_up_then_guided_then_roll_setpoints(harness: Harness) -> None:
+    records = await harness.engage()
+    statuses = [r["status"] for r in records]
+    assert statuses[:8] == ["warming_up"] * 8 and statuses[8] == "converged", statuses
+    assert not any(r["engaged"] for r in records[:9])  # tick 8 only requests GUIDED
+    # both aircraft were put in GUIDED by DO_SET_MODE(1, 15) after warm-up, not before
+    for a in harness.aircraft.values():
+        assert a.mode == GUIDED
+        assert (dialect.MAV_CMD_DO_SET_MODE, 0) in a.commands
+    planner = next(p for p in harness.planners.values() if p.n == 2)
+    # while not commanding, the applied input is the measured roll (paper frame: -roll_mav)
+    first = planner.measurements[0]
+    assert first.applied_roll_input_rad == pytest.approx([-math.radians(10)] * 2)
+    for _ in range(2):
+        await harness.tick()
+    last = planner.measurements[-1]
+    assert last.applied_roll_input_rad == pytest.approx([0.2, 0.2])  # the commands of the previous tick
+    for a in harness.aircraft.values():
+        t_ms, roll, mask = a.setpoints[-1]
+        assert mask == 198
+        assert roll == pytest.approx(-0.2, abs=1e-6)  # u_paper = +0.2 (left) -> MAVLink roll -0.2
+        assert t_ms == (harness.k - 1) * 1000
+    rec = harness.daemon.tick_records[-1]
+    assert rec["roll_cmd_mav_rad"] == pytest.approx([-0.2, -0.2])
+    assert rec["roll_cmd_paper_rad"] == pytest.approx([0.2, 0.2])
+    assert rec["latency_s"] is not None and rec["latency_s"] >= 0.0
+    # the fused target is the detections' (perfect) position
+    assert rec["fused_target_en_m"] == pytest.approx(TARGET, abs=0.05)
+
+
+async def test_operator_mode_change_stops_commanding_that_aircraft(harness: Harness) -> None:
+    await harness.engage()
+    harness.aircraft[1].mode = LOITER  # the operator takes aircraft 1
+    before = len(harness.aircraft[1].setpoints)
+    await harness.tick()
+    ev = await harness.event(lambda e: "mode changed" in e["what"])
+    assert ev["sysid"] == 1
+    for _ in range(12):
+        rec = await harness.tick()
+    assert len(harness.aircraft[1].setpoints) == before
+    assert harness.daemon.core.authority[1].value == "overridden"
+    assert rec["sysids"] == [2] and rec["commanded_sysids"] == [2]  # continues with N-1 after warm-up
+    assert harness.aircraft[1].mode == LOITER  # never taken back without an operator command
+
+
+async def test_stale_detections_stop_commanding_then_resume(harness: Harness) -> None:
+    await harness.engage()
+    records = [await harness.tick(target=None) for _ in range(5)]
+    # within max_detection_age_s (2.5 s) the last detections are still used; then commanding stops
+    assert records[0]["engaged"] and records[1]["engaged"]
+    assert not any(r["engaged"] for r in records[3:])
+    assert all(r["status"] == "no_measurement" for r in records[3:])
+    count = {s: len(a.setpoints) for s, a in harness.aircraft.items()}
+    await harness.tick(target=None)
+    assert {s: len(a.setpoints) for s, a in harness.aircraft.items()} == count
+    records = [await harness.tick() for _ in range(10)]
+    assert [r["status"] for r in records[:8]] == ["warming_up"] * 8  # a new warm-up after the gap
+    assert records[9]["commanded_sysids"] == [1, 2]
+
+
+async def test_lost_aircraft_continue_with_the_other_then_recover(harness: Harness) -> None:
+    await harness.engage()
+    lost = harness.daemon.subscribe_events()
+    # aircraft 2 goes silent; aircraft 1 keeps reporting until the daemon declares the loss (wall clock)
+    waiter = asyncio.create_task(harness.event(lambda e: e["what"] == "aircraft link lost"))
+    a1 = harness.aircraft[1]
+    while not waiter.done():  # until declared lost, the silent aircraft holds the tick clock
+        a1.advance(1.0)
+        a1.emit(harness.k * 1000, TARGET)
+        harness.k += 1
+        await asyncio.sleep(0.05)  # wall time must pass for a wall-clock link timeout
+    assert waiter.result()["sysid"] == 2
+    records = [await harness.tick(only=(1,)) for _ in range(10)]
+    assert records[-1]["sysids"] == [1] and records[-1]["commanded_sysids"] == [1]
+    records = [await harness.tick() for _ in range(10)]
+    assert records[-1]["sysids"] == [1, 2] and records[-1]["commanded_sysids"] == [1, 2]
+    del lost
+
+
+async def test_consecutive_solver_failures_disengage() -> None:
+    async with Harness(fail_after=11, overrides={"safety": {"max_consecutive_failures": 3}}) as h:
+        await h.engage()
+        records = [await h.tick() for _ in range(6)]
+        statuses = [r["status"] for r in records]
+        assert "fallback" in statuses
+        ev = [e for e in h.daemon.events if e["what"] == "disengaged"]
+        assert ev and ev[0]["latched"] is True
+        assert h.daemon.core.phase.value == "latched"
+        count = {s: len(a.setpoints) for s, a in h.aircraft.items()}
+        await h.tick()
+        assert {s: len(a.setpoints) for s, a in h.aircraft.items()} == count
+
+
+async def test_hostile_input_is_counted_and_ignored(harness: Harness) -> None:
+    await harness.tick()
+    intruder = harness.network.open(("127.0.0.1", 0))
+    codec = MavlinkCodec(77, 1)
+    intruder.send_to(b"\xfd\x09garbage" * 7, ("127.0.0.1", 14550))
+    intruder.send_to(bytes(range(256)), ("127.0.0.1", 14550))
+    intruder.send_to(codec.pack(dialect.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)), ("127.0.0.1", 14550))
+    nan_codec = MavlinkCodec(1, 1)
+    intruder.send_to(nan_codec.pack(dialect.MAVLink_attitude_message(99_000, float("nan"), 0, 0, 0, 0, 0)),
+                     ("127.0.0.1", 14550))
+    for _ in range(3):
+        rec = await harness.tick()
+    stats = harness.daemon.stats()
+    assert stats["codec"]["bad_data"] >= 1
+    assert stats["link"]["unknown_system_messages"] == 1
+    assert stats["vehicle_rejected"][1] == 1
+    assert rec["k"] == 3 and rec["fused_target_en_m"] is not None
+
+
+async def test_signing_required_refuses_unsigned_injector() -> None:
+    key = signing_key_from_passphrase("tracking")
+    vehicle_signing = SigningConfig(secret_key=key, accept_unsigned=False)
+    overrides = {"link": {"signing_passphrase": "tracking", "signing_required": True}}
+    async with Harness(overrides=overrides, signing=vehicle_signing) as h:
+        await h.engage()
+        injector = h.network.open(("127.0.0.1", 0))
+        fake = MavlinkCodec(1, 1)  # unsigned, pretending to be aircraft 1 switching to LOITER
+        injector.send_to(fake.pack(dialect.MAVLink_heartbeat_message(1, 3, 129, LOITER, 4, 3)), ("127.0.0.1", 14550))
+        rec = await h.tick()
+        assert h.daemon.stats()["codec"]["signature_rejected"] >= 1
+        assert h.daemon.core.authority[1].value == "controlled"
+        assert rec["commanded_sysids"] == [1, 2]
