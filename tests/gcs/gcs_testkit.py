@@ -75,7 +75,9 @@ class ScriptedAircraft:
                     if msg.command == dialect.MAV_CMD_DO_SET_MODE:
                         self.mode = int(msg.param2)
                     if self.acks:
-                        self._send(dialect.MAVLink_command_ack_message(msg.command, dialect.MAV_RESULT_ACCEPTED))
+                        self._send(
+                            dialect.MAVLink_command_ack_message(msg.command, dialect.MAV_RESULT_ACCEPTED)
+                        )
                 elif kind == "SET_ATTITUDE_TARGET":
                     q = msg.q
                     roll = math.atan2(2 * (q[0] * q[1] + q[2] * q[3]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
@@ -94,22 +96,65 @@ class ScriptedAircraft:
     def emit(self, t_ms: int, target_en: tuple[float, float] | None, *, heartbeat: bool = True) -> None:
         lat, lon, alt = geodetic(self.east, self.north, self.up)
         if heartbeat:
-            self._send(dialect.MAVLink_heartbeat_message(
-                dialect.MAV_TYPE_FIXED_WING, dialect.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                dialect.MAV_MODE_FLAG_SAFETY_ARMED | dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                self.mode, dialect.MAV_STATE_ACTIVE, 3))
-            self._send(dialect.MAVLink_home_position_message(
-                int(ORIGIN[0] * 1e7), int(ORIGIN[1] * 1e7), int(ORIGIN[2] * 1e3), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+            self._send(
+                dialect.MAVLink_heartbeat_message(
+                    dialect.MAV_TYPE_FIXED_WING,
+                    dialect.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    dialect.MAV_MODE_FLAG_SAFETY_ARMED | dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    self.mode,
+                    dialect.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
+            self._send(
+                dialect.MAVLink_home_position_message(
+                    int(ORIGIN[0] * 1e7),
+                    int(ORIGIN[1] * 1e7),
+                    int(ORIGIN[2] * 1e3),
+                    0,
+                    0,
+                    0,
+                    [1, 0, 0, 0],
+                    0,
+                    0,
+                    0,
+                )
+            )
         self._send(dialect.MAVLink_attitude_message(t_ms, self.roll, 0.0, self.yaw, 0, 0, 0))
-        self._send(dialect.MAVLink_global_position_int_message(
-            t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1e3), int(self.up * 1e3),
-            int(self.speed * math.cos(self.yaw) * 100), int(self.speed * math.sin(self.yaw) * 100), 0, 0))
+        self._send(
+            dialect.MAVLink_global_position_int_message(
+                t_ms,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                int(alt * 1e3),
+                int(self.up * 1e3),
+                int(self.speed * math.cos(self.yaw) * 100),
+                int(self.speed * math.sin(self.yaw) * 100),
+                0,
+                0,
+            )
+        )
         if self.camera and target_en is not None:
             tlat, tlon, _ = geodetic(target_en[0], target_en[1], 0.0)
             nan = float("nan")
-            self._send(dialect.MAVLink_camera_tracking_geo_status_message(
-                dialect.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, int(tlat * 1e7), int(tlon * 1e7), ORIGIN[2],
-                nan, nan, nan, nan, nan, nan, 50.0, nan, nan), component=dialect.MAV_COMP_ID_CAMERA)
+            self._send(
+                dialect.MAVLink_camera_tracking_geo_status_message(
+                    dialect.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
+                    int(tlat * 1e7),
+                    int(tlon * 1e7),
+                    ORIGIN[2],
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    50.0,
+                    nan,
+                    nan,
+                ),
+                component=dialect.MAV_COMP_ID_CAMERA,
+            )
 
 
 class FakePlanner:
@@ -133,8 +178,18 @@ class FakePlanner:
         if steps <= self.L:
             return PlanResult(PlanStatus.WARMING_UP, None)
         if self.fail_after is not None and steps > self.fail_after:
-            return PlanResult(PlanStatus.FALLBACK, np.full(m.n_aircraft, self.roll_paper), iterations=140, attempts=5)
+            return PlanResult(
+                PlanStatus.FALLBACK, np.full(m.n_aircraft, self.roll_paper), iterations=140, attempts=5
+            )
         est = np.concatenate([m.uav_states.reshape(-1), m.target_position_m, [0.0, 0.0]])
-        return PlanResult(PlanStatus.CONVERGED, np.full(m.n_aircraft, self.roll_paper), state_estimate=est,
-                          wind_estimate_mps=np.zeros(2), worst_case_target_accel_mps2=np.array([1.0, -0.5]),
-                          iterations=12, attempts=1, first_attempt_converged=True, solve_time_s=0.001)
+        return PlanResult(
+            PlanStatus.CONVERGED,
+            np.full(m.n_aircraft, self.roll_paper),
+            state_estimate=est,
+            wind_estimate_mps=np.zeros(2),
+            worst_case_target_accel_mps2=np.array([1.0, -0.5]),
+            iterations=12,
+            attempts=1,
+            first_attempt_converged=True,
+            solve_time_s=0.001,
+        )

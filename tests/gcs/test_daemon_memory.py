@@ -14,16 +14,27 @@ from gcs_testkit import GUIDED, LOITER, FakePlanner, ScriptedAircraft
 from gcs.config import GcsConfig
 from gcs.daemon import Daemon
 from gcs.planning import PlannerSpec
-from mavlink_io import Address, DatagramTransport, MavlinkCodec, MemoryNetwork, SigningConfig, dialect
-from mavlink_io import signing_key_from_passphrase
+from mavlink_io import (
+    Address,
+    DatagramTransport,
+    MavlinkCodec,
+    MemoryNetwork,
+    SigningConfig,
+    dialect,
+    signing_key_from_passphrase,
+)
 from planner import Planner
 
 TARGET = (20.0, 10.0)
 
 
 class Harness:
-    def __init__(self, overrides: dict[str, dict[str, Any]] | None = None, fail_after: int | None = None,
-                 signing: SigningConfig | None = None) -> None:
+    def __init__(
+        self,
+        overrides: dict[str, dict[str, Any]] | None = None,
+        fail_after: int | None = None,
+        signing: SigningConfig | None = None,
+    ) -> None:
         self.network = MemoryNetwork()
         base: dict[str, dict[str, Any]] = {
             "planner": {"worker": "thread"},
@@ -65,7 +76,9 @@ class Harness:
         for a in self.aircraft.values():
             a.close()
 
-    async def tick(self, target: tuple[float, float] | None = TARGET, only: tuple[int, ...] = (1, 2)) -> dict[str, Any]:
+    async def tick(
+        self, target: tuple[float, float] | None = TARGET, only: tuple[int, ...] = (1, 2)
+    ) -> dict[str, Any]:
         """Advance every aircraft by one second and return the daemon's record of that tick."""
         k = self.k
         self.k += 1
@@ -127,7 +140,8 @@ async def test_warm_up_then_guided_then_roll_setpoints(harness: Harness) -> None
     rec = harness.daemon.tick_records[-1]
     assert rec["roll_cmd_mav_rad"] == pytest.approx([-0.2, -0.2])
     assert rec["roll_cmd_paper_rad"] == pytest.approx([0.2, 0.2])
-    assert rec["latency_s"] is not None and rec["latency_s"] >= 0.0
+    assert rec["latency_s"] is not None
+    assert rec["latency_s"] >= 0.0
     # the fused target is the detections' (perfect) position
     assert rec["fused_target_en_m"] == pytest.approx(TARGET, abs=0.05)
 
@@ -143,7 +157,8 @@ async def test_operator_mode_change_stops_commanding_that_aircraft(harness: Harn
         rec = await harness.tick()
     assert len(harness.aircraft[1].setpoints) == before
     assert harness.daemon.core.authority[1].value == "overridden"
-    assert rec["sysids"] == [2] and rec["commanded_sysids"] == [2]  # continues with N-1 after warm-up
+    assert rec["sysids"] == [2]
+    assert rec["commanded_sysids"] == [2]
     assert harness.aircraft[1].mode == LOITER  # never taken back without an operator command
 
 
@@ -151,7 +166,8 @@ async def test_stale_detections_stop_commanding_then_resume(harness: Harness) ->
     await harness.engage()
     records = [await harness.tick(target=None) for _ in range(5)]
     # within max_detection_age_s (2.5 s) the last detections are still used; then commanding stops
-    assert records[0]["engaged"] and records[1]["engaged"]
+    assert records[0]["engaged"]
+    assert records[1]["engaged"]
     assert not any(r["engaged"] for r in records[3:])
     assert all(r["status"] == "no_measurement" for r in records[3:])
     count = {s: len(a.setpoints) for s, a in harness.aircraft.items()}
@@ -175,9 +191,11 @@ async def test_lost_aircraft_continue_with_the_other_then_recover(harness: Harne
         await asyncio.sleep(0.05)  # wall time must pass for a wall-clock link timeout
     assert waiter.result()["sysid"] == 2
     records = [await harness.tick(only=(1,)) for _ in range(10)]
-    assert records[-1]["sysids"] == [1] and records[-1]["commanded_sysids"] == [1]
+    assert records[-1]["sysids"] == [1]
+    assert records[-1]["commanded_sysids"] == [1]
     records = [await harness.tick() for _ in range(10)]
-    assert records[-1]["sysids"] == [1, 2] and records[-1]["commanded_sysids"] == [1, 2]
+    assert records[-1]["sysids"] == [1, 2]
+    assert records[-1]["commanded_sysids"] == [1, 2]
     del lost
 
 
@@ -188,7 +206,8 @@ async def test_consecutive_solver_failures_disengage() -> None:
         statuses = [r["status"] for r in records]
         assert "fallback" in statuses
         ev = [e for e in h.daemon.events if e["what"] == "disengaged"]
-        assert ev and ev[0]["latched"] is True
+        assert ev
+        assert ev[0]["latched"] is True
         assert h.daemon.core.phase.value == "latched"
         count = {s: len(a.setpoints) for s, a in h.aircraft.items()}
         await h.tick()
@@ -203,15 +222,18 @@ async def test_hostile_input_is_counted_and_ignored(harness: Harness) -> None:
     intruder.send_to(bytes(range(256)), ("127.0.0.1", 14550))
     intruder.send_to(codec.pack(dialect.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)), ("127.0.0.1", 14550))
     nan_codec = MavlinkCodec(1, 1)
-    intruder.send_to(nan_codec.pack(dialect.MAVLink_attitude_message(99_000, float("nan"), 0, 0, 0, 0, 0)),
-                     ("127.0.0.1", 14550))
+    intruder.send_to(
+        nan_codec.pack(dialect.MAVLink_attitude_message(99_000, float("nan"), 0, 0, 0, 0, 0)),
+        ("127.0.0.1", 14550),
+    )
     for _ in range(3):
         rec = await harness.tick()
     stats = harness.daemon.stats()
     assert stats["codec"]["bad_data"] >= 1
     assert stats["link"]["unknown_system_messages"] == 1
     assert stats["vehicle_rejected"][1] == 1
-    assert rec["k"] == 3 and rec["fused_target_en_m"] is not None
+    assert rec["k"] == 3
+    assert rec["fused_target_en_m"] is not None
 
 
 async def test_signing_required_refuses_unsigned_injector() -> None:
@@ -222,7 +244,9 @@ async def test_signing_required_refuses_unsigned_injector() -> None:
         await h.engage()
         injector = h.network.open(("127.0.0.1", 0))
         fake = MavlinkCodec(1, 1)  # unsigned, pretending to be aircraft 1 switching to LOITER
-        injector.send_to(fake.pack(dialect.MAVLink_heartbeat_message(1, 3, 129, LOITER, 4, 3)), ("127.0.0.1", 14550))
+        injector.send_to(
+            fake.pack(dialect.MAVLink_heartbeat_message(1, 3, 129, LOITER, 4, 3)), ("127.0.0.1", 14550)
+        )
         rec = await h.tick()
         assert h.daemon.stats()["codec"]["signature_rejected"] >= 1
         assert h.daemon.core.authority[1].value == "controlled"
