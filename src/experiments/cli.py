@@ -1,0 +1,211 @@
+"""``experiments``: reproduce the paper's section 0.4, run the demo, or analyse existing logs.
+
+    experiments reproduce [--cases all] [--seeds 1] [--planner minmax|standoff|both] [--out DIR] ...
+    experiments demo [--out DIR]
+    experiments analyse --truth-log T --run-log R [--figures DIR]
+
+Options are parsed here only; the rest of the package receives frozen objects.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments.errors import ExperimentError, ScenarioError
+from experiments.figures import draw_case_figures
+from experiments.logs import read_run_log, read_truth_log
+from experiments.metrics import SteadyWindow, align, case_metrics
+from experiments.paper import load_paper_tables
+from experiments.report import CaseSummary, report_json, report_markdown, summarise
+from experiments.reproduce import plan_runs, run_experiments
+from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
+
+__all__ = ["main", "parse_seeds"]
+
+DEMO_CASE = CaseSpec("const_vel", 6.0)  # the case of the paper's Figures 1-3
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``1``, ``1,2,5`` or ``1-10`` (inclusive)."""
+    seeds: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",") if p.strip()):
+            if "-" in part[1:]:
+                lo, hi = part.split("-", 1)
+                a, b = int(lo), int(hi)
+                if b < a or b - a > 10_000:
+                    raise ScenarioError(f"bad seed range {part!r}")
+                seeds.extend(range(a, b + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError as exc:
+        raise ScenarioError(f"bad --seeds {text!r}: {exc}") from exc
+    if not seeds:
+        raise ScenarioError("no seeds given")
+    return tuple(dict.fromkeys(seeds))
+
+
+def _common(p: argparse.ArgumentParser, out_default: str) -> None:
+    p.add_argument("--out", type=Path, default=Path(out_default), help="output folder (default: %(default)s)")
+    p.add_argument("--airframe", choices=AIRFRAMES, default="6dof", help="emulated airframe (default: 6dof)")
+    p.add_argument("--warmup-s", type=float, default=30.0, help="warm-up, stationary target [s] (paper: 30)")
+    p.add_argument("--duration", "--steady-s", dest="steady_s", type=float, default=300.0,
+                   help="steady-state duration measured [s] (paper: 300)")
+    p.add_argument("--target-log", type=Path, default=None,
+                   help="CSV or GPX drive to replay in the log scenario (default: the emulator's shipped "
+                        "casual_drive.csv, a seeded casual-driver log)")
+    p.add_argument("--case-timeout", type=float, default=900.0, help="wall-clock bound of one run [s]")
+    p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", type=Path, default=None, metavar="PATH",
+                   help="also write the results as JSON here")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="experiments", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    rep = sub.add_parser("reproduce", help="run the paper's cases and write tables and figures")
+    _common(rep, "results")
+    rep.add_argument("--cases", default="all",
+                     help="all | const_vel,evasive,log | items like const_vel-3,log-6 (default: all)")
+    rep.add_argument("--seeds", default="1", help="Monte Carlo seeds: 1 | 1,2,3 | 1-10 (default: 1)")
+    rep.add_argument("--planner", choices=("minmax", "standoff", "both"), default="both",
+                     help="planner(s) to run (default: both, so the report compares them)")
+    rep.add_argument("--jobs", type=int, default=2, help="runs at the same time (default: 2)")
+    rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    demo = sub.add_parser("demo", help="two aircraft track a target for 5 simulated minutes")
+    _common(demo, "demo-output")
+    demo.add_argument("--planner", choices=("minmax", "standoff"), default="minmax")
+    demo.add_argument("--seed", type=int, default=1)
+    ana = sub.add_parser("analyse", help="metrics (and figures) from an existing truth log and run log")
+    ana.add_argument("--truth-log", type=Path, required=True)
+    ana.add_argument("--run-log", type=Path, required=True)
+    ana.add_argument("--warmup-s", type=float, default=30.0)
+    ana.add_argument("--duration", "--steady-s", dest="steady_s", type=float, default=300.0)
+    ana.add_argument("--figures", type=Path, default=None, help="draw the figures into this folder")
+    ana.add_argument("--max-origin-offset", type=float, default=1.0,
+                     help="accept origins this far apart [m] (converted through geodetic coordinates)")
+    return parser
+
+
+def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planner: str) -> RunOptions:
+    return RunOptions(
+        warmup_s=args.warmup_s, steady_s=args.steady_s, airframe=args.airframe, planner=planner,
+        seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
+        case_timeout_s=args.case_timeout, jobs=jobs,
+    )
+
+
+def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs: int) -> dict[str, str]:
+    drive = str(options.target_log) if options.target_log else (
+        "autopilot_sim/target/data/casual_drive.csv (seeded casual-driver log shipped with the emulator; "
+        "the paper's Camp Roberts log is not public)")
+    return {
+        "protocol": f"{options.warmup_s:g} s warm-up (stationary target, discarded), then "
+                    f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
+        "airframe": options.airframe,
+        "lockstep": str(options.lockstep),
+        "planners": ", ".join(planners),
+        "seeds": ", ".join(map(str, options.seeds)),
+        "recorded drive": drive,
+        "runs": str(n_runs),
+        "wall time": f"{wall_s:.0f} s ({options.jobs} at a time)",
+    }
+
+
+def _write_reports(
+    out: Path, summaries: list[CaseSummary], header: dict[str, str], json_path: Path | None
+) -> Path:
+    paper = load_paper_tables()
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "report.md"
+    md.write_text(report_markdown(summaries, paper, header, figure_root=out), encoding="utf-8")
+    data = report_json(summaries, paper, header)
+    (out / "results.json").write_text(json.dumps(data, indent=1), encoding="utf-8")
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    return md
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    cases = parse_case_selection(args.cases)
+    seeds = parse_seeds(args.seeds)
+    planners = ("minmax", "standoff") if args.planner == "both" else (args.planner,)
+    options = _options(args, seeds, args.jobs, planners[0])
+    plans = plan_runs(cases, seeds, planners)
+    print(f"experiments: {len(plans)} runs ({len(cases)} cases x {len(seeds)} seeds x "
+          f"{len(planners)} planners), "
+          f"{options.sim_duration_s:g} simulated s each, {options.jobs} at a time; output in {args.out}",
+          file=sys.stderr)
+    outcomes, wall = run_experiments(plans, options, args.out, show_progress=not args.quiet,
+                                     figures=not args.no_figures)
+    summaries = summarise(outcomes)
+    md = _write_reports(args.out, summaries, _header(options, wall, planners, len(plans)), args.json)
+    failed = sum(o.error is not None for o in outcomes)
+    print(md.read_text(encoding="utf-8"))
+    print(f"\nwall time: {wall:.1f} s for {len(plans)} runs; report: {md}; "
+          f"JSON: {args.json or args.out / 'results.json'}; {failed} failed", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    options = _options(args, (args.seed,), 1, args.planner)
+    plans = plan_runs([DEMO_CASE], (args.seed,), (args.planner,))
+    print(f"demo: 2 aircraft ({options.airframe}) track a {DEMO_CASE.title.lower()}; "
+          f"{options.warmup_s:g} s warm-up + {options.steady_s:g} s, lockstep over loopback UDP",
+          file=sys.stderr)
+    outcomes, wall = run_experiments(plans, options, args.out, show_progress=not args.quiet)
+    summaries = summarise(outcomes)
+    md = _write_reports(args.out, summaries, _header(options, wall, (args.planner,), 1), args.json)
+    text = md.read_text(encoding="utf-8")
+    start = text.find("### ")
+    end = text.find("## Figures")
+    print(text[start:end].rstrip() if start >= 0 else text)
+    o = outcomes[0]
+    if o.error:
+        print(f"\ndemo failed: {o.error}\nlogs: {o.folder}", file=sys.stderr)
+        return 1
+    print(f"\nsimulated {options.sim_duration_s:g} s in {wall:.1f} s wall "
+          f"({options.sim_duration_s / wall:.1f}x real time)")
+    print("figures:\n" + "\n".join(f"  {f}" for f in o.figures))
+    print(f"report: {md}\nlogs: {o.folder}")
+    return 0
+
+
+def _analyse(args: argparse.Namespace) -> int:
+    truth = read_truth_log(args.truth_log)
+    run = read_run_log(args.run_log)
+    aligned = align(truth, run, SteadyWindow(args.warmup_s, args.steady_s), args.max_origin_offset)
+    tracking, compute = case_metrics(aligned)
+    out: dict[str, Any] = {"tracking": tracking.as_dict(), "compute": compute.as_dict(),
+                           "origin_offset_m": aligned.origin_offset_m}
+    if args.figures is not None:
+        out["figures"] = [str(p) for p in draw_case_figures(aligned, args.run_log.stem, args.figures)]
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "reproduce":
+            return _reproduce(args)
+        if args.command == "demo":
+            return _demo(args)
+        return _analyse(args)
+    except ExperimentError as exc:
+        print(f"experiments: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("experiments: interrupted; child processes were stopped", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""Running one case: the daemon and the emulator as separate processes over loopback UDP.
+
+The shell around the pure core. For each run (case, seed, planner):
+
+1. pick a free UDP port for the daemon (so runs can go in parallel), write its TOML config;
+2. start ``gcs run`` and wait until it has bound its port;
+3. start ``autopilot-sim`` (lockstep, fixed seed, truth log) pointed at that port;
+4. follow the truth log's clock for progress; fail early if either program dies;
+5. when the emulator has finished its simulated duration, stop the daemon (SIGINT) and return.
+
+Every wait is bounded by the case's wall-clock timeout; the processes are always stopped on the way
+out, including on Ctrl-C (cancellation), by :func:`experiments.processes.running`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import json
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from experiments.commands import CasePaths, daemon_argv, daemon_config, emulator_argv, to_toml
+from experiments.errors import ExperimentError, ProcessExitError, ProcessTimeoutError
+from experiments.processes import ProgramSpec, argv_to_text, resolve_program, running
+from experiments.scenarios import CaseSpec, RunOptions
+
+__all__ = [
+    "Programs",
+    "RunRecord",
+    "TruthClock",
+    "free_udp_port",
+    "run_case",
+    "wait_until_bound",
+]
+
+ProgressCallback = Callable[[float], None]
+
+#: Poll period of the truth log and of the children's state [s] (wall clock).
+POLL_S = 0.25
+
+
+@dataclass(frozen=True, slots=True)
+class Programs:
+    """argv prefixes of the two programs (console scripts by default; tests substitute fakes)."""
+
+    emulator: tuple[str, ...]
+    daemon: tuple[str, ...]
+
+    @classmethod
+    def installed(cls) -> Programs:
+        return cls(
+            emulator=tuple(resolve_program("autopilot-sim", "autopilot_sim.cli")),
+            daemon=tuple(resolve_program("gcs", "gcs.cli")),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class RunRecord:
+    """What one run left behind."""
+
+    case: CaseSpec
+    seed: int
+    planner: str
+    paths: CasePaths
+    wall_time_s: float
+    sim_time_s: float
+    emulator_argv: tuple[str, ...]
+    daemon_argv: tuple[str, ...]
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _port_is_bound(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            return exc.errno == errno.EADDRINUSE
+        return False
+
+
+async def wait_until_bound(port: int, timeout_s: float, alive: Callable[[], None]) -> None:
+    """Wait until someone has bound UDP ``port`` on 127.0.0.1; ``alive()`` raises if the binder died."""
+    deadline = time.monotonic() + timeout_s
+    while not _port_is_bound(port):
+        alive()
+        if time.monotonic() > deadline:
+            raise ProcessTimeoutError(f"nothing bound 127.0.0.1:{port} within {timeout_s:.0f} s", "gcs")
+        await asyncio.sleep(0.1)
+
+
+class TruthClock:
+    """Follows the latest ``t_s`` in a growing truth log without re-reading it."""
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+        self._offset = 0
+        self._partial = b""
+        self.t_s = 0.0
+        self.meta: dict[str, object] | None = None
+
+    def poll(self) -> float:
+        """Read what was appended since the last call; returns the latest simulated time [s]."""
+        try:
+            with open(self._path, "rb") as f:
+                f.seek(self._offset)
+                chunk = f.read()
+        except FileNotFoundError:
+            return self.t_s
+        self._offset += len(chunk)
+        data = self._partial + chunk
+        lines = data.split(b"\n")
+        self._partial = lines[-1]
+        for line in reversed(lines[:-1]):
+            if not line.strip():
+                continue
+            with contextlib.suppress(ValueError):
+                obj = json.loads(line)
+                if self.meta is None and obj.get("kind") == "meta":
+                    self.meta = obj
+                if "t_s" in obj:
+                    self.t_s = max(self.t_s, float(obj["t_s"]))
+                    break
+        if self.meta is None and lines and lines[0].strip():
+            with contextlib.suppress(ValueError):
+                first = json.loads(lines[0])
+                if first.get("kind") == "meta":
+                    self.meta = first
+        return self.t_s
+
+
+def _prepare(
+    case: CaseSpec, seed: int, options: RunOptions, folder: Path, programs: Programs
+) -> tuple[CasePaths, int, list[str], list[str]]:
+    """Folder, port, daemon config file and both command lines of one run (synchronous file work)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = CasePaths(folder)
+    for stale in (paths.truth_log, paths.run_log):
+        stale.unlink(missing_ok=True)
+    port = free_udp_port()
+    config = daemon_config(case, options, seed, paths, port)
+    paths.daemon_config.write_text(to_toml(config), encoding="utf-8")
+    d_argv = daemon_argv(list(programs.daemon), paths.daemon_config, options)
+    e_argv = emulator_argv(list(programs.emulator), case, options, seed, paths, port)
+    (folder / "commands.txt").write_text(
+        f"# daemon\n{argv_to_text(d_argv)}\n# emulator\n{argv_to_text(e_argv)}\n", encoding="utf-8"
+    )
+    return paths, port, d_argv, e_argv
+
+
+async def run_case(
+    case: CaseSpec,
+    seed: int,
+    options: RunOptions,
+    folder: Path,
+    programs: Programs | None = None,
+    progress: ProgressCallback | None = None,
+    daemon_ready_timeout_s: float = 60.0,
+) -> RunRecord:
+    """Run one case to the end of its simulated duration; raises a ProcessError on failure."""
+    programs = programs or Programs.installed()
+    paths, port, d_argv, e_argv = _prepare(case, seed, options, folder, programs)
+    start = time.monotonic()
+    deadline = start + options.case_timeout_s
+    clock = TruthClock(paths.truth_log)
+    daemon_spec = ProgramSpec("gcs", tuple(d_argv), paths.stderr("gcs"), paths.stdout("gcs"))
+    emulator_spec = ProgramSpec(
+        "autopilot-sim", tuple(e_argv), paths.stderr("autopilot-sim"), paths.stdout("autopilot-sim")
+    )
+    async with running(daemon_spec) as daemon:
+        await wait_until_bound(
+            port, min(daemon_ready_timeout_s, options.case_timeout_s), lambda: daemon.check_exit(True)
+        )
+        async with running(emulator_spec) as emulator:
+            while True:
+                with contextlib.suppress(ProcessTimeoutError):
+                    await emulator.wait(POLL_S)
+                t = clock.poll()
+                if progress is not None:
+                    progress(t)
+                if emulator.returncode is not None:
+                    break
+                daemon.check_exit(expect_running=True)
+                if time.monotonic() > deadline:
+                    raise ProcessTimeoutError(
+                        f"{case.name} seed {seed}: not finished after {options.case_timeout_s:.0f} s wall "
+                        f"(simulated {t:.0f} of {options.sim_duration_s:.0f} s)",
+                        "autopilot-sim",
+                        emulator_spec.stderr_path,
+                    )
+            emulator.check_exit()
+        daemon.check_exit()
+    t = clock.poll()
+    if t < options.sim_duration_s - options.margin_s:
+        raise ProcessExitError(
+            f"{case.name} seed {seed}: the emulator stopped at t = {t:.1f} s, before the window ended",
+            "autopilot-sim",
+            emulator_spec.stderr_path,
+        )
+    return RunRecord(
+        case=case,
+        seed=seed,
+        planner=options.planner,
+        paths=paths,
+        wall_time_s=time.monotonic() - start,
+        sim_time_s=t,
+        emulator_argv=tuple(e_argv),
+        daemon_argv=tuple(d_argv),
+    )
+
+
+def describe_failure(exc: BaseException) -> str:
+    """One line for the report."""
+    if isinstance(exc, ExperimentError):
+        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return f"{type(exc).__name__}: {exc}"
