@@ -31,6 +31,14 @@ from autopilot_sim.target import (
     TargetLimits,
 )
 from autopilot_sim.wind import Wind, WindConfig
+from autopilot_sim.world import (  # the runnable emulator (MAVLink vehicles, clock, lockstep)
+    Emulator,
+    EmulatorConfig,
+    NetworkConfig,
+    TargetConfig,
+    World,
+    run_emulator,
+)
 
 __all__ = [
     "CASUAL_DRIVE_CSV",
@@ -44,18 +52,24 @@ __all__ = [
     "ConstantVelocityConfig",
     "ConstantVelocityTarget",
     "Detection",
+    "Emulator",
+    "EmulatorConfig",
     "EvasiveConfig",
     "EvasiveTarget",
     "GimbalCamera",
     "LoopTargets",
+    "NetworkConfig",
     "ReplayConfig",
     "ReplayTarget",
     "RollIdentification",
     "TargetBehaviour",
+    "TargetConfig",
     "TargetLimits",
     "TargetState",
     "Wind",
     "WindConfig",
+    "World",
     "identify_roll_time_constant",
     "orbit_loop_targets",
+    "run_emulator",
 ]
