@@ -72,6 +72,8 @@ class MqttBridge:
         self._queue: asyncio.Queue[tuple[str, bytes, bool]] = asyncio.Queue(queue_size)
         self.stats = MqttStats()
         self.connected = asyncio.Event()
+        #: set after every inbound message has been handled (tests and tools await it).
+        self.handled = asyncio.Event()
 
     def topic(self, name: str) -> str:
         return f"{self.config.topic_prefix}/{name}"
@@ -138,6 +140,7 @@ class MqttBridge:
             payload = message.payload
             data = payload if isinstance(payload, bytes | bytearray) else str(payload).encode()
             self.handle(message.topic.value, bytes(data))
+            self.handled.set()
 
     async def _writer(self, client: aiomqtt.Client) -> None:
         while True:

@@ -118,7 +118,8 @@ async def harness() -> AsyncIterator[Harness]:
 async def test_warm_up_then_guided_then_roll_setpoints(harness: Harness) -> None:
     records = await harness.engage()
     statuses = [r["status"] for r in records]
-    assert statuses[:8] == ["warming_up"] * 8 and statuses[8] == "converged", statuses
+    assert statuses[:8] == ["warming_up"] * 8, statuses
+    assert statuses[8] == "converged", statuses
     assert not any(r["engaged"] for r in records[:9])  # tick 8 only requests GUIDED
     # both aircraft were put in GUIDED by DO_SET_MODE(1, 15) after warm-up, not before
     for a in harness.aircraft.values():

@@ -1,0 +1,82 @@
+"""Configuration: defaults, TOML, every option as a CLI flag, validation errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gcs.cli import build_parser, config_from_args, main
+from gcs.config import SECTIONS, GcsConfig, field_types, load_config
+from gcs.errors import ConfigError
+
+
+def test_defaults_fly_the_bundled_emulator() -> None:
+    c = GcsConfig()
+    assert c.link.listen == ("127.0.0.1:14550",)
+    assert c.engagement.sysids == (1, 2)
+    assert c.planner.kind == "minmax"
+    assert c.setpoints.rate_hz == 5.0
+
+
+def test_toml_and_cli_flags(tmp_path: Path) -> None:
+    path = tmp_path / "gcs.toml"
+    path.write_text(
+        '[planner]\nkind = "standoff"\naltitudes_m = [40.0, 45.0]\n[link]\nsigning_passphrase = "x"\n'
+    )
+    args = build_parser().parse_args(
+        [
+            "run",
+            "--config",
+            str(path),
+            "--sysids",
+            "1,2,3",
+            "--planner-altitudes-m",
+            "40,45,50",
+            "--mqtt-enabled",
+            "true",
+            "--safety-max-detection-age-s",
+            "1.5",
+        ]
+    )
+    c = config_from_args(args)
+    assert c.planner.kind == "standoff"
+    assert c.engagement.sysids == (1, 2, 3)
+    assert c.planner.altitudes_m == (40.0, 45.0, 50.0)
+    assert c.mqtt.enabled is True
+    assert c.safety.max_detection_age_s == 1.5
+    assert c.link.signing_enabled
+
+
+def test_every_option_has_a_flag() -> None:
+    parser = build_parser()
+    text = parser._subparsers._group_actions[0].choices["run"].format_help()  # type: ignore[union-attr]
+    for section, section_type in SECTIONS.items():
+        for option in field_types(section_type):
+            assert f"--{section}-{option.replace('_', '-')}" in text
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ('[planner]\nkind = "magic"\n', "planner.kind"),
+        ("[safety]\nmax_detection_age_s = -1\n", "max_detection_age_s"),
+        ('[link]\nlisten = ["nowhere"]\n', "host:port"),
+        ("[bogus]\nx = 1\n", "unknown config section"),
+        ("[planner]\nkindd = 1\n", "unknown option"),
+        ("[planner]\naltitudes_m = [1.0, 2.0, 3.0]\n", "altitudes_m"),
+        ("[link]\nsigning_required = true\n", "signing key"),
+    ],
+)
+def test_invalid_config_is_a_config_error(tmp_path: Path, toml: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(toml)
+    with pytest.raises(ConfigError, match=message):
+        load_config(path)
+
+
+def test_cli_reports_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--planner-kind", "magic"]) == 2
+    assert "planner.kind" in capsys.readouterr().err
+    assert main(["config", "--planner", "standoff"]) == 0
+    assert '"kind": "standoff"' in capsys.readouterr().out
