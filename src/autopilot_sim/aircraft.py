@@ -40,16 +40,22 @@ from autopilot_sim.autopilot.pid import saturate
 from autopilot_sim.messages import AircraftState, LoopTargets
 
 __all__ = [
+    "ROLL_DESIGN_TIME_CONSTANT_S",
     "ROLL_TIME_CONSTANT_S",
     "Aircraft",
     "AircraftConfig",
     "RollIdentification",
+    "fit_first_order",
     "identify_roll_time_constant",
 ]
 
 #: Identified first-order time constant of the 6-DOF aircraft's closed roll loop [s] (see module
-#: docstring); alpha_phi = 1 / ROLL_TIME_CONSTANT_S.
-ROLL_TIME_CONSTANT_S = 0.5
+#: docstring): 0.464 s for a 20 deg step (0.47-0.49 s for 30-35 deg steps); alpha_phi = 1 / 0.46.
+ROLL_TIME_CONSTANT_S = 0.46
+
+#: Design target of the 6-DOF roll loop [s] (ArduPlane's RLL2SRV_TCONST default); the achieved time
+#: constant is ROLL_TIME_CONSTANT_S.
+ROLL_DESIGN_TIME_CONSTANT_S = 0.5
 
 AirframeKind = Literal["6dof", "kinematic"]
 
@@ -66,8 +72,9 @@ class AircraftConfig:
         airspeed_mps: initial (trim) airspeed [m/s].
         roll_limit_rad: roll limit of every roll command (ROLL_LIMIT_DEG; Table 1: 35 deg) [rad].
         physics_rate_hz: internal integration/autopilot rate [Hz], >= 100.
-        roll_time_constant_s: kinematic airframe's 1/alpha_phi [s] (6-DOF: the roll loop's design
-            target); defaults to the identified :data:`ROLL_TIME_CONSTANT_S`.
+        roll_time_constant_s: the kinematic airframe's 1/alpha_phi [s]; defaults to the 6-DOF
+            aircraft's identified :data:`ROLL_TIME_CONSTANT_S` (the 6-DOF roll loop is designed for
+            :data:`ROLL_DESIGN_TIME_CONSTANT_S` and ignores this field).
         airframe_params: 6-DOF coefficient set (default: My Twin Dream, see airframe.params).
         gains: autopilot gains; None designs them from the trim point (B&M ch. 6).
     """
@@ -211,7 +218,7 @@ class _SixDofCore:
             level.alpha_rad,
             level.throttle,
             level.elevator_rad,
-            config.roll_time_constant_s,
+            ROLL_DESIGN_TIME_CONSTANT_S,
         )
         trim_cmd = TrimCommands(level.pitch_rad, level.elevator_rad, level.throttle)
         self.ap = SuccessiveLoopAutopilot(gains, trim_cmd, p, config.roll_limit_rad)
