@@ -43,7 +43,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -199,7 +199,8 @@ def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Funct
         src = Path(tmp) / f"{name}.c"
         source = src.read_bytes()
         flags = os.environ.get("PLANNER_CFLAGS", "-O0").split()
-        digest = hashlib.sha256(source + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:20]
+        key = source + str(getattr(ca, "__version__", "")).encode() + " ".join(flags).encode()
+        digest = hashlib.sha256(key).hexdigest()[:20]
         cache = compiled_cache_dir()
         lib = cache / f"{name}_{digest}.so"
         if not lib.exists():
@@ -236,13 +237,13 @@ class _Evaluator:
         self._outs: list[FloatArray] = []
         self._views: list[FloatArray] = []
         for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[call-arg,arg-type]
         for j in range(fn.n_out()):
             rows, cols = fn.size_out(j)
             if fn.nnz_out(j) != rows * cols:
                 raise SolverBuildError("evaluator outputs must be dense")
             out = np.zeros((cols, rows))  # C-order (cols, rows) == column-major (rows, cols)
-            self._buf.set_res(j, memoryview(out))
+            self._buf.set_res(j, memoryview(out))  # type: ignore[call-arg,arg-type]
             self._outs.append(out)
             self._views.append(out.T if cols > 1 else out.reshape(-1))
 

@@ -70,7 +70,7 @@ def is_symbolic(*values: object) -> bool:
 def vector(items: Sequence[object]) -> Vec:
     """Stack scalars into a column: a CasADi vector if any item is symbolic, else a float64 array."""
     if is_symbolic(*items):
-        return ca.vertcat(*items)
+        return ca.vertcat(*items)  # type: ignore[call-overload]
     return np.array([float(v) for v in items], dtype=np.float64)  # type: ignore[arg-type]
 
 
@@ -210,7 +210,9 @@ def wind_constraint(wind: Vec, params: TrackingParams) -> Vec:
     return vector([(wmax * wmax - wind[0] * wind[0] - wind[1] * wind[1]) / (wmax * wmax)])
 
 
-def project_to_accel_set(velocity: FloatArray, d: FloatArray, params: TrackingParams, shrink: float = 0.0) -> FloatArray:
+def project_to_accel_set(
+    velocity: FloatArray, d: FloatArray, params: TrackingParams, shrink: float = 0.0
+) -> FloatArray:
     """A point of D near ``d`` (numpy only), strictly inside by the relative margin ``shrink`` in [0, 1).
 
     Clips to the box, then pulls v + d Ts radially inside the speed disc. Used to make warm starts and

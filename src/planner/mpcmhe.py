@@ -105,13 +105,13 @@ class MpcMheProblem:
         cost = condensed_cost(x0, u_past, u_future, d_list, w, y_list, params)
         states = simulate(x0, u_past + u_future, d_list, w, params)
         ubar = params.max_roll_rad
-        fu = ca.vertcat((ubar - u) / ubar, (ubar + u) / ubar)
+        fu: ca.SX = ca.vertcat((ubar - u) / ubar, (ubar + u) / ubar)
         fz_items = []
         for i, d in enumerate(d_list):
             vel = states[i][4 * n + 2: 4 * n + 4]
             fz_items.append(accel_set_constraints(vel, d, params))
         fz_items.append(wind_constraint(w, params))
-        fz = ca.vertcat(*fz_items)
+        fz: ca.SX = ca.vertcat(*fz_items)  # type: ignore[assignment]
         scale = self.tuning.objective_scale
         name = f"mpcmhe_n{n}_l{big_l}_k{big_k}"
         self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
@@ -159,6 +159,9 @@ class MpcMhe:
         self._rng = np.random.default_rng(self.options.seed)
         #: the MinMaxResult of the last attempt of the last step (diagnostics).
         self.last_solver_result: MinMaxResult | None = None
+        #: (u, z, p) of the last converged solve in the solver's frame (see MpcMheProblem's layout);
+        #: ``problem.solver.objective(u, z, p)`` is the scaled J_k there (for tests and diagnostics).
+        self.last_solution: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._psi_unwrapped: list[FloatArray] = []
         self._prev_first_input: FloatArray | None = None
 
@@ -173,6 +176,7 @@ class MpcMhe:
             self._prev_first_input = None
             self._rng = np.random.default_rng(self.options.seed)
             self.last_solver_result = None
+            self.last_solution = None
 
     def step(self, measurement: Measurement) -> PlanResult:
         """Consume y_k and u_{k-1}; return u_k and the estimates (never raises on a valid Measurement)."""
@@ -188,11 +192,11 @@ class MpcMhe:
                                   solve_time_s=time.perf_counter() - t0)
             try:
                 return self._solve_step(t0)
-            except Exception:  # noqa: BLE001 - the daemon must never see an exception from a step
+            except Exception:
                 self._prev = None
+                ubar = self.params.max_roll_rad
                 return PlanResult(status=PlanStatus.FAILED,
-                                  roll_commands_rad=np.clip(measurement.uav_states[:, 3],
-                                                            -self.params.max_roll_rad, self.params.max_roll_rad),
+                                  roll_commands_rad=np.clip(measurement.uav_states[:, 3], -ubar, ubar),
                                   solve_time_s=time.perf_counter() - t0)
 
     # ----------------------------------------------------------------------------------- window
@@ -303,8 +307,8 @@ class MpcMhe:
         for j in range(n):
             x0[4 * j + 2] -= offsets[j]
             # keep the estimated heading on the measured branch
-            x0[4 * j + 2] = ys[0, 4 * j + 2] + (np.remainder(x0[4 * j + 2] - ys[0, 4 * j + 2] + math.pi, TWO_PI)
-                                                - math.pi)
+            gap = x0[4 * j + 2] - ys[0, 4 * j + 2]
+            x0[4 * j + 2] = ys[0, 4 * j + 2] + (np.remainder(gap + math.pi, TWO_PI) - math.pi)
         d = np.vstack([d_prev[1:], d_prev[-1:]])
         u = np.vstack([u_prev[1:], u_prev[-1:]])
         z = self._feasible_z(x0, d.reshape(-1), w)
@@ -316,12 +320,12 @@ class MpcMhe:
     def _shift_multipliers(self, lam: FloatArray) -> FloatArray:
         n, big_k = self.params.n_aircraft, self.params.future_horizon
         nuk = big_k * n
-        lu = lam[: 2 * nuk].reshape(2, big_k, n)
-        lu = np.concatenate([lu[:, 1:], lu[:, -1:]], axis=1).reshape(-1)
+        lu3 = lam[: 2 * nuk].reshape(2, big_k, n)
+        lu = np.concatenate([lu3[:, 1:], lu3[:, -1:]], axis=1).reshape(-1)
         lz = lam[2 * nuk:]
         nd = self.params.past_horizon + big_k
-        ld = lz[: 5 * nd].reshape(nd, 5)
-        ld = np.vstack([ld[1:], ld[-1:]]).reshape(-1)
+        ld2 = lz[: 5 * nd].reshape(nd, 5)
+        ld = np.vstack([ld2[1:], ld2[-1:]]).reshape(-1)
         return np.concatenate([lu, ld, lz[5 * nd:]])
 
     def _random_start(self, ys: FloatArray, w_guess: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -339,7 +343,7 @@ class MpcMhe:
         pr = self.params
         opts = self.options
         tun = self.tuning
-        n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
+        n, nx, _big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
         p, origin, offsets, ys = self._window()
         deadline = t0 + opts.time_budget_s
         base = MinMaxSettings(
@@ -393,6 +397,7 @@ class MpcMhe:
             sol = _Solution(u=best.u.reshape(big_k, n), z=self._to_caller_z(best.z, origin, offsets), lam=lam)
             self._prev = sol
             self._prev_first_input = first_input
+            self.last_solution = (best.u.copy(), best.z.copy(), p.copy())
             return self._result(PlanStatus.CONVERGED, best.u, best.z, p, origin, offsets, total_iter,
                                 attempts, first_ok, t0)
         if self._prev is None:

@@ -1,0 +1,177 @@
+"""``planner-bench``: the paper's nine computation cases (Table 2) on the truth simulation.
+
+Cases: constant-velocity target (7.5 m/s East), evasive target (applies the solver's own worst-case
+d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and south-east
+(1, -1)/sqrt(2) for the driver (paper sec. 0.4). Each case runs ``--steps`` steps (default 330 =
+30 warm-up + 300); statistics are over the steps after the warm-up. Figures are wall-clock on the
+machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
+
+Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--json PATH] [--lambda-d X]``
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
+             "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
+from planner.params import SolverOptions, TrackingParams  # noqa: E402
+from planner.types import PlanStatus  # noqa: E402
+
+__all__ = ["CASES", "main", "run_case"]
+
+WARMUP_STEPS = 30
+_SE = (1.0 / math.sqrt(2.0), -1.0 / math.sqrt(2.0))
+
+#: name -> (scenario, wind vector [m/s])
+CASES: dict[str, tuple[str, tuple[float, float]]] = {}
+for _w in (0, 3, 6):
+    CASES[f"cv-{_w}"] = ("const_vel", (float(_w), 0.0))
+    CASES[f"evasive-{_w}"] = ("evasive", (float(_w), 0.0))
+    CASES[f"driver-{_w}"] = ("log", (_w * _SE[0], _w * _SE[1]))
+
+#: Table 2 of the paper (min, mean, std [ms], % converged), used when paper_tables.json is absent.
+#: Source: Quintero, Copp, Hespanha, "Robust coordination of small UAVs for vision-based target
+#: tracking using output-feedback MPC with MHE", Table 2.
+_TABLE2_EMBEDDED: dict[str, dict[str, list[float]]] = {
+    "const_vel": {"0": [30, 37, 19, 93], "3": [30, 90, 61, 94], "6": [29, 82, 56, 95]},
+    "evasive": {"0": [31, 49, 26, 97], "3": [31, 45, 26, 97], "6": [30, 45, 30, 99]},
+    "log": {"0": [30, 42, 24, 92], "3": [30, 51, 37, 91], "6": [30, 54, 29, 95]},
+}
+_TABLES_PATH = Path("/work/shared/reference/paper_tables.json")
+
+
+def _table2() -> tuple[dict[str, dict[str, list[float]]], str]:
+    try:
+        data = json.loads(_TABLES_PATH.read_text())
+        t2 = data["table2_compute"]
+        return {k: t2[k] for k in ("const_vel", "evasive", "log")}, str(_TABLES_PATH)
+    except (OSError, KeyError, ValueError):
+        return _TABLE2_EMBEDDED, "embedded copy of the paper's Table 2"
+
+
+def _target(scenario: str, seed: int) -> Any:
+    from planner.simulation import CasualDriverTarget, ConstantVelocityTarget, EvasiveTarget
+
+    if scenario == "const_vel":
+        return ConstantVelocityTarget(velocity_mps=(7.5, 0.0))
+    if scenario == "evasive":
+        return EvasiveTarget()
+    return CasualDriverTarget(seed=seed)
+
+
+def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptions,
+             problem: MpcMheProblem, seed: int = 0) -> dict[str, Any]:
+    """Run one case; return per-step records and summary statistics (steps after the warm-up)."""
+    from planner.simulation import TruthSimulation
+
+    scenario, wind = CASES[name]
+    sim = TruthSimulation(params, target=_target(scenario, seed), wind_mps=wind, seed=seed)
+    ctl = MpcMhe(params, options, problem=problem)
+    n = params.n_aircraft
+    u = sim.truth_state[3: 4 * n: 4].copy()
+    times, iters, first, conv, est_err, noise, wind_err = [], [], [], [], [], [], []
+    statuses: dict[str, int] = {}
+    for k in range(steps):
+        y = sim.measure()
+        t0 = time.perf_counter()
+        res = ctl.step(y)
+        dt = time.perf_counter() - t0
+        accel = None
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        if scenario == "evasive" and res.worst_case_target_accel_mps2 is not None:
+            accel = res.worst_case_target_accel_mps2
+        if k >= WARMUP_STEPS:
+            statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
+            times.append(dt * 1e3)
+            iters.append(res.iterations)
+            first.append(res.first_attempt_converged)
+            conv.append(res.status is PlanStatus.CONVERGED)
+            x = sim.truth_state
+            if res.state_estimate is not None:
+                err = res.state_estimate[4 * n: 4 * n + 2] - x[4 * n: 4 * n + 2]
+                est_err.append(float(np.linalg.norm(err)))
+            if res.wind_estimate_mps is not None:
+                wind_err.append(float(np.linalg.norm(res.wind_estimate_mps - np.asarray(wind))))
+            noise.append(float(np.linalg.norm(sim.last_fused_noise_m)))
+        sim.advance(u, accel)
+    t = np.array(times) if times else np.zeros(1)
+    return {
+        "case": name,
+        "steps": len(times),
+        "min_ms": float(t.min()),
+        "mean_ms": float(t.mean()),
+        "std_ms": float(t.std()),
+        "p95_ms": float(np.percentile(t, 95)),
+        "max_ms": float(t.max()),
+        "mean_iterations": float(np.mean(iters)) if iters else 0.0,
+        "first_attempt_pct": 100.0 * float(np.mean(first)) if first else 0.0,
+        "converged_pct": 100.0 * float(np.mean(conv)) if conv else 0.0,
+        "mean_est_err_m": float(np.mean(est_err)) if est_err else float("nan"),
+        "mean_noise_m": float(np.mean(noise)) if noise else float("nan"),
+        "mean_wind_err_mps": float(np.mean(wind_err)) if wind_err else float("nan"),
+        "statuses": statuses,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="planner-bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ",".join(CASES))
+    ap.add_argument("--steps", type=int, default=WARMUP_STEPS + 300)
+    ap.add_argument("--json", type=Path, default=None, help="write the results to this file")
+    ap.add_argument("--lambda-d", type=float, default=None, help="override lambda_d (default: Table 1)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    names = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        ap.error(f"unknown cases {unknown}; choose from {list(CASES)}")
+    params = TrackingParams()
+    if args.lambda_d is not None:
+        params = replace(params, lambda_d=args.lambda_d)
+    options = SolverOptions(seed=args.seed)
+    t0 = time.perf_counter()
+    problem = MpcMheProblem(params)
+    build_s = time.perf_counter() - t0
+    table2, source = _table2()
+    print(f"planner-bench: lambda_d = {params.lambda_d}, {args.steps} steps/case ({WARMUP_STEPS} warm-up), "
+          f"build {build_s:.1f} s, compiled={problem.solver.compiled}")
+    print(f"paper's Table 2 from {source}")
+    header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'1st%':>7}"
+              f"{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
+    print(header)
+    results = []
+    for name in names:
+        r = run_case(name, args.steps, params, options, problem, seed=args.seed)
+        results.append(r)
+        scen, wind = CASES[name]
+        paper = table2[scen][str(round(math.hypot(*wind)))]
+        print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
+              f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
+              f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
+              f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
+              f"     {r['mean_wind_err_mps']:5.2f}",
+              flush=True)
+    if args.json is not None:
+        args.json.write_text(json.dumps({"lambda_d": params.lambda_d, "steps": args.steps, "build_s": build_s,
+                                         "paper_table2_source": source, "results": results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

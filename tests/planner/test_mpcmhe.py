@@ -1,0 +1,190 @@
+"""The MPC/MHE controller of eq. (10)-(11): local saddle property at its solutions, contract
+behaviour, and short closed loops on the truth simulation."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from planner.mpcmhe import MpcMhe, MpcMheProblem
+from planner.params import SolverOptions, TrackingParams
+from planner.types import Measurement, PlanStatus
+
+
+@pytest.fixture(scope="module")
+def problem() -> MpcMheProblem:
+    return MpcMheProblem(TrackingParams())
+
+
+def _sim(params: TrackingParams, wind: tuple[float, float] = (3.0, 0.0), seed: int = 0):  # type: ignore[no-untyped-def]
+    from planner.simulation import ConstantVelocityTarget, TruthSimulation
+
+    return TruthSimulation(params, target=ConstantVelocityTarget(velocity_mps=(7.5, 0.0)), wind_mps=wind,
+                           seed=seed)
+
+
+def _feasible_z_perturbation(prob: MpcMheProblem, u: np.ndarray, z: np.ndarray, p: np.ndarray,
+                             rng: np.random.Generator, size: float) -> np.ndarray | None:
+    params = prob.params
+    n, nx = params.n_aircraft, params.state_dim
+    scale = np.concatenate([np.tile([1.0, 1.0, 0.01, 0.01], n), [1.0, 1.0, 0.1, 0.1],
+                            np.full(prob.n_d, 0.1), [0.1, 0.1]])
+    delta = size * scale * rng.uniform(-1.0, 1.0, size=z.size)
+    dbar = params.max_target_accel_mps2
+    for _ in range(2):
+        trial = z + delta
+        trial[nx: nx + prob.n_d] = np.clip(trial[nx: nx + prob.n_d], -dbar, dbar)
+        if np.all(prob.solver.constraints(u, trial, p) >= 0.0):
+            return trial
+        # the speed bound is active somewhere: keep the target's velocity profile, perturb the rest
+        delta[nx - 2: nx + prob.n_d] = 0.0
+    return None
+
+
+@pytest.mark.slow
+def test_solutions_are_local_saddle_points(problem: MpcMheProblem) -> None:
+    params = problem.params
+    ctl = MpcMhe(params, SolverOptions(time_budget_s=0.5), problem=problem)
+    sim = _sim(params)
+    rng = np.random.default_rng(0)
+    checked = 0
+    u_cmd = sim.truth_state[3:8:4]
+    for _ in range(30):
+        if checked >= 2:
+            break
+        res = ctl.step(sim.measure())
+        if res.roll_commands_rad is not None:
+            u_cmd = res.roll_commands_rad
+        if res.status is PlanStatus.CONVERGED and ctl.last_solution is not None:
+            u, z, p = ctl.last_solution
+            j_star = problem.solver.objective(u, z, p)
+            tol = 1e-6 * (1.0 + abs(j_star))
+            ubar = params.max_roll_rad
+            n_z_ok = 0
+            for size in (1e-3, 1e-2):
+                for _ in range(100):
+                    du = size * ubar * rng.uniform(-1, 1, size=u.size)
+                    u2 = np.clip(u + du, -ubar, ubar)
+                    assert problem.solver.objective(u2, z, p) >= j_star - tol, "u perturbation lowered J"
+                    z2 = _feasible_z_perturbation(problem, u, z, p, rng, size)
+                    if z2 is not None:
+                        n_z_ok += 1
+                        assert problem.solver.objective(u, z2, p) <= j_star + tol, "z perturbation raised J"
+            assert n_z_ok >= 40
+            checked += 1
+        sim.advance(u_cmd)
+    assert checked >= 1
+
+
+def test_warm_up_contract_and_reset(problem: MpcMheProblem) -> None:
+    params = problem.params
+    ctl = MpcMhe(params, problem=problem)
+    sim = _sim(params)
+    for _k in range(params.past_horizon):
+        res = ctl.step(sim.measure())
+        assert res.status is PlanStatus.WARMING_UP
+        assert res.roll_commands_rad is None
+        assert res.attempts == 0
+        sim.advance(sim.truth_state[3:8:4])
+    res = ctl.step(sim.measure())
+    assert res.status is not PlanStatus.WARMING_UP
+    assert res.roll_commands_rad is not None
+    assert res.roll_commands_rad.shape == (2,)
+    assert np.all(np.abs(res.roll_commands_rad) <= params.max_roll_rad)
+    if res.status in (PlanStatus.CONVERGED, PlanStatus.FALLBACK):
+        assert res.planned_roll_commands_rad is not None
+        assert res.planned_roll_commands_rad.shape == (params.future_horizon, 2)
+        assert res.state_estimate is not None
+        assert res.state_estimate.shape == (12,)
+        assert res.estimated_past_states is not None
+        assert res.estimated_past_states.shape == (9, 12)
+        assert res.predicted_states is not None
+        assert res.predicted_states.shape == (11, 12)
+        np.testing.assert_allclose(res.estimated_past_states[-1], res.state_estimate)
+        np.testing.assert_allclose(res.predicted_states[0], res.state_estimate)
+        assert res.wind_estimate_mps is not None
+        assert np.linalg.norm(res.wind_estimate_mps) <= 7.5 + 1e-9
+        assert res.worst_case_target_accel_mps2 is not None
+        assert np.max(np.abs(res.worst_case_target_accel_mps2)) <= params.max_target_accel_mps2 + 1e-9
+        assert res.iterations > 0
+        assert 1 <= res.attempts <= 5
+        assert res.solve_time_s > 0.0
+    ctl.reset()
+    assert ctl.step(sim.measure()).status is PlanStatus.WARMING_UP
+
+
+def test_never_raises_on_odd_measurements(problem: MpcMheProblem) -> None:
+    params = problem.params
+    ctl = MpcMhe(params, SolverOptions(time_budget_s=0.05, max_attempts=2), problem=problem)
+    wrong_n = Measurement(np.zeros((3, 4)), np.zeros(2), np.zeros(3))
+    assert ctl.step(wrong_n).status is PlanStatus.FAILED
+    rng = np.random.default_rng(3)
+    # wild but finite data: aircraft teleporting, headings wrapping, huge positions
+    for _ in range(params.past_horizon + 4):
+        m = Measurement(rng.normal(size=(2, 4)) * np.array([1e5, 1e5, 10.0, 1.0]), rng.normal(size=2) * 1e5,
+                        rng.uniform(-2, 2, size=2))
+        res = ctl.step(m)
+        assert res.status in tuple(PlanStatus)
+        if res.roll_commands_rad is not None:
+            assert np.all(np.isfinite(res.roll_commands_rad))
+
+
+def test_thread_safety(problem: MpcMheProblem) -> None:
+    params = problem.params
+    ctl = MpcMhe(params, SolverOptions(time_budget_s=0.2), problem=problem)
+    sim = _sim(params)
+    ms = []
+    for _ in range(params.past_horizon + 3):
+        ms.append(sim.measure())
+        sim.advance(sim.truth_state[3:8:4])
+    errors: list[BaseException] = []
+
+    def worker() -> None:
+        try:
+            for m in ms:
+                ctl.step(m)
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors
+
+
+@pytest.mark.slow
+def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) -> None:
+    params = problem.params
+    ctl = MpcMhe(params, problem=problem)
+    sim = _sim(params, wind=(3.0, 0.0), seed=1)
+    u = sim.truth_state[3:8:4]
+    dists, winds, est_err, noise = [], [], [], []
+    steps = 75
+    for k in range(steps):
+        res = ctl.step(sim.measure())
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        x = sim.truth_state
+        if k >= 15:
+            dists.append(sim.true_distances_m())
+            if res.state_estimate is not None:
+                est_err.append(float(np.linalg.norm(res.state_estimate[8:10] - x[8:10])))
+                noise.append(float(np.linalg.norm(sim.last_fused_noise_m)))
+        if k >= 45 and res.status is PlanStatus.CONVERGED and res.wind_estimate_mps is not None:
+            winds.append(res.wind_estimate_mps)
+        sim.advance(u)
+    d = np.array(dists)
+    # tracked: the nearer aircraft stays close, neither drifts away
+    assert np.max(d) < 250.0
+    assert np.mean(np.min(d, axis=1)) < 110.0
+    # wind estimate within 0.5 m/s of the truth (mean of the converged steps of the last 30 s)
+    assert len(winds) >= 10
+    assert np.linalg.norm(np.mean(winds, axis=0) - np.array([3.0, 0.0])) < 0.5
+    # MHE target-position error comparable to the fused measurement noise
+    assert np.mean(est_err) < 1.3 * np.mean(noise)
+    assert math.isfinite(float(np.mean(est_err)))
