@@ -96,6 +96,7 @@ class Daemon:
         self._evasive_started = False
         self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
+        self._early_events: list[dict[str, Any]] = []
         self.ticks_dropped = 0
         self.events: list[dict[str, Any]] = []
         self.tick_records: list[dict[str, Any]] = []
@@ -226,6 +227,8 @@ class Daemon:
         self.worker.close()
         if self.run_log is not None:
             self._event(Event("info", "daemon stopped", {"stats": self.stats()}))
+            for early in self._early_events:
+                self.run_log.write(early)
             self.run_log.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -269,7 +272,10 @@ class Daemon:
         )
         log.log(level, "%s %s", ev.what, ev.extra or "", extra={"event": ev.what})
         if self.run_log is not None:
-            self.run_log.event(record["t_s"], ev.level, ev.what, **ev.extra)
+            if self._meta_written:
+                self.run_log.event(record["t_s"], ev.level, ev.what, **ev.extra)
+            else:  # the meta line comes first (docs/INTERFACES.md section 4): hold events until then
+                self._early_events.append(record)
         if self.mqtt is not None and ev.level != "info":
             self.mqtt.publish("events", record)
 
@@ -463,6 +469,9 @@ class Daemon:
             params = spec.params if spec is not None else TrackingParams.for_aircraft(len(self.sysids))
             origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
             self.run_log.meta(origin, list(self.sysids), self.config.planner.kind, dataclasses.asdict(params))
+            for early in self._early_events:
+                self.run_log.write(early)
+            self._early_events.clear()
         if self.run_log is not None:
             self.run_log.write(record)
         self.tick_records.append(record)

@@ -39,13 +39,15 @@ async def broker_port() -> AsyncIterator[int]:
     port = free_port()
     exe = shutil.which("mosquitto") or shutil.which("mosquitto", path="/usr/sbin")
     if exe:
-        proc = subprocess.Popen([exe, "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = await asyncio.create_subprocess_exec(
+            exe, "-p", str(port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         try:
             await _wait_listening(port)
             yield port
         finally:
             proc.terminate()
-            proc.wait(5)
+            await asyncio.wait_for(proc.wait(), 5)
     else:
         from amqtt.broker import Broker
 
