@@ -12,6 +12,8 @@ from planner.geolocation import (
     geolocate_flat_earth,
     geolocation_covariance_quadrature,
 )
+from planner.minmax import MinMaxProblem, MinMaxResult, MinMaxSettings, MinMaxStatus
+from planner.mpcmhe import MpcMhe, MpcMheProblem, MpcMheTuning
 from planner.params import GeolocationNoise, SolverOptions, TrackingParams
 from planner.simulation import CasualDriverTarget, ConstantVelocityTarget, EvasiveTarget, TruthSimulation
 from planner.types import Measurement, Planner, PlanResult, PlanStatus
@@ -24,6 +26,13 @@ __all__ = [
     "InvalidMeasurementError",
     "InvalidParameterError",
     "Measurement",
+    "MinMaxProblem",
+    "MinMaxResult",
+    "MinMaxSettings",
+    "MinMaxStatus",
+    "MpcMhe",
+    "MpcMheProblem",
+    "MpcMheTuning",
     "PlanResult",
     "PlanStatus",
     "Planner",

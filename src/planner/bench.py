@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import os
 
+# numpy may already be imported (by planner/__init__) when this module loads: main() re-executes the
+# process once with single-threaded BLAS if the variables were not set before start-up.
+_BLAS_WAS_SINGLE = os.environ.get("OPENBLAS_NUM_THREADS") == "1"
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
              "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = "1"
@@ -137,6 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lambda-d", type=float, default=None, help="override lambda_d (default: Table 1)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
+        os.environ["PLANNER_BENCH_REEXEC"] = "1"
+        os.execv(sys.executable, [sys.executable, "-m", "planner.bench",
+                                  *(argv if argv is not None else sys.argv[1:])])
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in names if c not in CASES]
     if unknown:
