@@ -29,8 +29,12 @@ from autopilot_sim import (
 from autopilot_sim.aircraft import AirframeKind
 
 
-def real_time_factor(kind: AirframeKind, seconds: float, gusts: bool) -> float:
-    """Two aircraft orbiting + target + two cameras at 5 Hz, physics at 100 Hz; sim s per wall s."""
+def real_time_factor(kind: AirframeKind, seconds: float, gusts: bool) -> tuple[float, float]:
+    """Two aircraft orbiting + target + two cameras at 5 Hz, physics at 100 Hz.
+
+    Returns simulated seconds per wall-clock second and per CPU second of this process (the latter
+    is less sensitive to other people's load on a shared machine).
+    """
     acs = [
         Aircraft(AircraftConfig(airframe=kind, north_m=60.0 * j, altitude_m=40.0 + 5 * j)) for j in range(2)
     ]
@@ -40,6 +44,7 @@ def real_time_factor(kind: AirframeKind, seconds: float, gusts: bool) -> float:
     dt = 0.01
     n = round(seconds / dt)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(n):
         tg = target.step(dt)
         for j, ac in enumerate(acs):
@@ -48,7 +53,7 @@ def real_time_factor(kind: AirframeKind, seconds: float, gusts: bool) -> float:
             s = ac.step(dt, orbit_loop_targets(s, tg.north_m, tg.east_m, 60.0, j == 0, 40.0 + 5 * j, 15.0), w)
             if k % 20 == 0:
                 cams[j].measure(s, tg)
-    return seconds / (time.perf_counter() - t0)
+    return seconds / (time.perf_counter() - t0), seconds / (time.process_time() - c0)
 
 
 def main() -> None:
@@ -88,9 +93,9 @@ def main() -> None:
 
     runs: tuple[tuple[AirframeKind, bool], ...] = (("6dof", False), ("6dof", True), ("kinematic", False))
     for kind, gusts in runs:
-        rtf = real_time_factor(kind, args.seconds, gusts)
+        wall, cpu = real_time_factor(kind, args.seconds, gusts)
         print(
-            f"RTF {kind:9s} gusts={gusts!s:5s}: {rtf:6.1f}x real time "
+            f"RTF {kind:9s} gusts={gusts!s:5s}: {wall:6.1f}x real time (wall), {cpu:6.1f}x per CPU second "
             "(2 aircraft + target + 2 cameras, 100 Hz)"
         )
 

@@ -23,11 +23,14 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from autopilot_sim._validate import require, require_finite_fields
 
 __all__ = ["Wind", "WindConfig"]
+
+_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,17 +77,26 @@ class Wind:
         self._w = [0.0, 0.0]
         self.last_gust_body_mps = (0.0, 0.0, 0.0)
 
-    def _second_order(self, x: list[float], dt: float, va: float, length: float, sigma: float) -> float:
+    @staticmethod
+    def _second_order(
+        x: list[float],
+        dt: float,
+        va: float,
+        length: float,
+        sigma: float,
+        gauss: Callable[[float, float], float],
+    ) -> float:
+        """Advance one Dryden v/w filter (controllable canonical form) and return its output [m/s]."""
         a = va / length
-        b = va / (math.sqrt(3.0) * length)
-        k = sigma * math.sqrt(3.0 * va / length)  # B&M gain times sqrt(pi)
-        gauss = self._rng.gauss
-        n = max(1, math.ceil(dt / 0.01 - 1e-9))
+        b = a * _INV_SQRT3
+        k = sigma * math.sqrt(3.0 * a)  # B&M gain times sqrt(pi)
+        a2, two_a = a * a, 2.0 * a
+        n = 1 if dt <= 0.01 else math.ceil(dt / 0.01 - 1e-9)
         h = dt / n
         sq = math.sqrt(h)
         x1, x2 = x
         for _ in range(n):
-            x1, x2 = x1 + h * x2, x2 + h * (-a * a * x1 - 2.0 * a * x2) + sq * gauss(0.0, 1.0)
+            x1, x2 = x1 + h * x2, x2 - h * (a2 * x1 + two_a * x2) + sq * gauss(0.0, 1.0)
         x[0], x[1] = x1, x2
         return k * (b * x1 + x2)
 
@@ -97,8 +109,9 @@ class Wind:
         va = max(airspeed_mps, 1.0)
         phi = math.exp(-va / c.length_u_m * dt_s)
         self._u = phi * self._u + c.sigma_u_mps * math.sqrt(1.0 - phi * phi) * self._rng.gauss(0.0, 1.0)
-        gv = self._second_order(self._v, dt_s, va, c.length_v_m, c.sigma_v_mps)
-        gw = self._second_order(self._w, dt_s, va, c.length_w_m, c.sigma_w_mps)
+        gauss = self._rng.gauss
+        gv = self._second_order(self._v, dt_s, va, c.length_v_m, c.sigma_v_mps, gauss)
+        gw = self._second_order(self._w, dt_s, va, c.length_w_m, c.sigma_w_mps, gauss)
         gu = self._u
         self.last_gust_body_mps = (gu, gv, gw)
         cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)

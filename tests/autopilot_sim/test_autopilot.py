@@ -151,3 +151,21 @@ def test_pi_anti_windup() -> None:
     assert pi.integral < 0.1  # did not wind up while saturated
     # Error reverses: output leaves saturation at once.
     assert pi.update(-0.5, 0.01) < 0.0
+
+
+def test_orbit_in_light_dryden_turbulence_stays_controlled() -> None:
+    from autopilot_sim.wind import Wind, WindConfig
+
+    ac = Aircraft(AircraftConfig())
+    ac.start_circling((0.0, 0.0), 60.0, False, 40.0, (0.0, 3.0, 0.0))
+    wind = Wind(WindConfig(steady_ned_mps=(0.0, 3.0, 0.0), gusts=True, seed=9))
+    worst_h = worst_r = 0.0
+    for _ in range(6000):
+        s = ac.state
+        w = wind.step(0.01, s.airspeed_mps, s.yaw_rad)
+        s = ac.step(0.01, orbit_loop_targets(s, 0.0, 0.0, 60.0, False, 40.0, 15.0), w)
+        worst_h = max(worst_h, abs(s.altitude_m - 40.0))
+        worst_r = max(worst_r, abs(math.hypot(s.north_m, s.east_m) - 60.0))
+        assert abs(s.roll_rad) < math.radians(45.0)
+    assert worst_h < 3.0  # seeded run: 1.6 m
+    assert worst_r < 4.0  # seeded run: 1.4 m

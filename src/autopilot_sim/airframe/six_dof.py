@@ -61,11 +61,31 @@ def euler_from_quaternion(e0: float, e1: float, e2: float, e3: float) -> tuple[f
 
 
 _Deriv = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]
+_DerivFn = Callable[
+    [
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+    ],
+    _Deriv,
+]
 
 
-def _make_derivatives(
-    params: AirframeParams,
-) -> Callable[[list[float], float, float, float, float, float, float, float], _Deriv]:
+def _make_derivatives(params: AirframeParams) -> _DerivFn:
     """Build the state-derivative function with every constant bound in its closure (speed)."""
     pr = params
     m = pr.mass_kg
@@ -90,9 +110,24 @@ def _make_derivatives(
     sqrt, atan2, asin, exp = math.sqrt, math.atan2, math.asin, math.exp
 
     def f(
-        x: list[float], da: float, de: float, dr: float, dt: float, wn: float, we: float, wd: float
+        u: float,
+        v: float,
+        w: float,
+        e0: float,
+        e1: float,
+        e2: float,
+        e3: float,
+        p: float,
+        q: float,
+        r: float,
+        da: float,
+        de: float,
+        dr: float,
+        dt: float,
+        wn: float,
+        we: float,
+        wd: float,
     ) -> _Deriv:
-        _, _, _, u, v, w, e0, e1, e2, e3, p, q, r = x
         e00, e11, e22, e33 = e0 * e0, e1 * e1, e2 * e2, e3 * e3
         e1e2, e3e0, e1e3, e2e0, e2e3, e1e0 = e1 * e2, e3 * e0, e1 * e3, e2 * e0, e2 * e3, e1 * e0
         r31 = 2.0 * (e1e3 - e2e0)
@@ -214,26 +249,53 @@ class SixDofAirframe:
         self, x: list[float], da: float, de: float, dr: float, dt: float
     ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]:
         """Time derivative of the state ``x`` for held controls (aileron, elevator, rudder, throttle)."""
-        return self._f(x, da, de, dr, dt, self.wind_n, self.wind_e, self.wind_d)
+        _, _, _, u, v, w, e0, e1, e2, e3, p, q, r = x
+        wn, we, wd = self.wind_n, self.wind_e, self.wind_d
+        return self._f(u, v, w, e0, e1, e2, e3, p, q, r, da, de, dr, dt, wn, we, wd)
 
     def step(self, h: float, da: float, de: float, dr: float, dt: float) -> None:
-        """One RK4 step of ``h`` [s] with the controls held; renormalises the quaternion."""
-        x = self.x
+        """One RK4 step of ``h`` [s] with the controls held; renormalises the quaternion.
+
+        Written out element by element: in CPython this is markedly faster than list arithmetic.
+        """
         f = self._f
-        hh = 0.5 * h
         wn, we, wd = self.wind_n, self.wind_e, self.wind_d
-        k1 = f(x, da, de, dr, dt, wn, we, wd)
-        k2 = f([a + hh * b for a, b in zip(x, k1, strict=True)], da, de, dr, dt, wn, we, wd)
-        k3 = f([a + hh * b for a, b in zip(x, k2, strict=True)], da, de, dr, dt, wn, we, wd)
-        k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], da, de, dr, dt, wn, we, wd)
+        pn, pe, pd, u, v, w, e0, e1, e2, e3, p, q, r = self.x
+        hh = 0.5 * h
+        a = f(u, v, w, e0, e1, e2, e3, p, q, r, da, de, dr, dt, wn, we, wd)
+        b = f(
+            u + hh * a[3], v + hh * a[4], w + hh * a[5], e0 + hh * a[6], e1 + hh * a[7], e2 + hh * a[8],
+            e3 + hh * a[9], p + hh * a[10], q + hh * a[11], r + hh * a[12], da, de, dr, dt, wn, we, wd,
+        )  # fmt: skip
+        c = f(
+            u + hh * b[3], v + hh * b[4], w + hh * b[5], e0 + hh * b[6], e1 + hh * b[7], e2 + hh * b[8],
+            e3 + hh * b[9], p + hh * b[10], q + hh * b[11], r + hh * b[12], da, de, dr, dt, wn, we, wd,
+        )  # fmt: skip
+        d = f(
+            u + h * c[3], v + h * c[4], w + h * c[5], e0 + h * c[6], e1 + h * c[7], e2 + h * c[8],
+            e3 + h * c[9], p + h * c[10], q + h * c[11], r + h * c[12], da, de, dr, dt, wn, we, wd,
+        )  # fmt: skip
         s = h / 6.0
-        y = [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
-        nq = 1.0 / math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
-        y[6] *= nq
-        y[7] *= nq
-        y[8] *= nq
-        y[9] *= nq
-        self.x = y
+        e0 += s * (a[6] + 2.0 * (b[6] + c[6]) + d[6])
+        e1 += s * (a[7] + 2.0 * (b[7] + c[7]) + d[7])
+        e2 += s * (a[8] + 2.0 * (b[8] + c[8]) + d[8])
+        e3 += s * (a[9] + 2.0 * (b[9] + c[9]) + d[9])
+        nq = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+        self.x = [
+            pn + s * (a[0] + 2.0 * (b[0] + c[0]) + d[0]),
+            pe + s * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
+            pd + s * (a[2] + 2.0 * (b[2] + c[2]) + d[2]),
+            u + s * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
+            v + s * (a[4] + 2.0 * (b[4] + c[4]) + d[4]),
+            w + s * (a[5] + 2.0 * (b[5] + c[5]) + d[5]),
+            e0 * nq,
+            e1 * nq,
+            e2 * nq,
+            e3 * nq,
+            p + s * (a[10] + 2.0 * (b[10] + c[10]) + d[10]),
+            q + s * (a[11] + 2.0 * (b[11] + c[11]) + d[11]),
+            r + s * (a[12] + 2.0 * (b[12] + c[12]) + d[12]),
+        ]
 
     def air_data(self) -> tuple[float, float, float]:
         """(airspeed [m/s], alpha [rad], beta [rad]) of the current state."""

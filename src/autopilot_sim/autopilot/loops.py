@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.airframe.params import AirframeParams
@@ -110,9 +111,11 @@ class TrimCommands:
     rudder_rad: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class ControlSurfaces:
-    """Actuator commands: aileron, elevator, rudder [rad, B&M signs], throttle 0..1."""
+class ControlSurfaces(NamedTuple):
+    """Actuator commands: aileron, elevator, rudder [rad, B&M signs], throttle 0..1.
+
+    A NamedTuple rather than a frozen dataclass: it is built at every physics step (speed).
+    """
 
     aileron_rad: float
     elevator_rad: float
