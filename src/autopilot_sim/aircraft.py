@@ -12,13 +12,16 @@ air-relative velocity jumps.
 
 Roll time constant: the 6-DOF aircraft's closed roll loop, fitted by a first-order lag to a 20 deg
 step of the roll setpoint from wings-level trim at 15 m/s and 40 m (:func:`identify_roll_time_constant`,
-printed by ``benchmarks/bench_autopilot_sim_physics.py``), is :data:`ROLL_TIME_CONSTANT_S`. The
+printed by ``benchmarks/bench_autopilot_sim_physics.py``), is :data:`ROLL_TIME_CONSTANT_S` = 0.46 s
+(measured: 0.463 / 0.464 / 0.467 s for 10 / 20 / 30 deg steps, steady-state gain 1.002-1.003, RMS fit
+residual 0.1-0.3 deg; design target 0.5 s). The
 kinematic airframe uses the same value by default, and the planner's alpha_phi (eq. 2) must be
 ``1 / ROLL_TIME_CONSTANT_S``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
@@ -77,6 +80,8 @@ class AircraftConfig:
             :data:`ROLL_DESIGN_TIME_CONSTANT_S` and ignores this field).
         airframe_params: 6-DOF coefficient set (default: My Twin Dream, see airframe.params).
         gains: autopilot gains; None designs them from the trim point (B&M ch. 6).
+        min_airspeed_mps, max_airspeed_mps: airspeed commands are clamped to this range [m/s]
+            (like ArduPlane's ARSPD_FBW_MIN/MAX).
     """
 
     airframe: AirframeKind = "6dof"
@@ -90,6 +95,8 @@ class AircraftConfig:
     roll_time_constant_s: float = ROLL_TIME_CONSTANT_S
     airframe_params: AirframeParams = field(default=MY_TWIN_DREAM)
     gains: AutopilotGains | None = None
+    min_airspeed_mps: float = 10.0
+    max_airspeed_mps: float = 25.0
 
     def __post_init__(self) -> None:
         require_finite_fields(self)
@@ -102,6 +109,10 @@ class AircraftConfig:
         require(0.0 < self.roll_limit_rad < math.radians(80.0), "roll_limit_rad must be within (0, 80 deg)")
         require(self.physics_rate_hz >= 100.0, "physics_rate_hz must be >= 100 Hz")
         require(self.roll_time_constant_s > 0.0, "roll_time_constant_s must be positive")
+        require(
+            5.0 <= self.min_airspeed_mps <= self.airspeed_mps <= self.max_airspeed_mps,
+            "need 5 <= min_airspeed_mps <= airspeed_mps <= max_airspeed_mps",
+        )
 
 
 class _Core(Protocol):
@@ -351,7 +362,11 @@ class Aircraft:
     def step(
         self, dt_s: float, targets: LoopTargets, wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ) -> AircraftState:
-        """Advance physics + autopilot by ``dt_s`` [s] tracking ``targets`` in the wind [m/s, NED]."""
+        """Advance physics + autopilot by ``dt_s`` [s] tracking ``targets`` in the wind [m/s, NED].
+
+        The airspeed command is clamped to [min_airspeed_mps, max_airspeed_mps] and every roll
+        command to +-roll_limit_rad.
+        """
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         wn, we, wd = wind_ned_mps
@@ -361,6 +376,11 @@ class Aircraft:
             self._wind_adopted = True
         elif core.wind() != (wn, we, wd):
             core.set_wind(wn, we, wd)
+        cfg = self.config
+        va_c = targets.airspeed_mps
+        if not cfg.min_airspeed_mps <= va_c <= cfg.max_airspeed_mps:
+            va_c = saturate(va_c, cfg.min_airspeed_mps, cfg.max_airspeed_mps)
+            targets = dataclasses.replace(targets, airspeed_mps=va_c)
         n = max(1, math.ceil(dt_s / self._h_max - 1e-9))
         h = dt_s / n
         lim = self.config.roll_limit_rad
@@ -406,6 +426,8 @@ class Aircraft:
             roll_time_constant_s=cfg.roll_time_constant_s,
             airframe_params=cfg.airframe_params,
             gains=cfg.gains,
+            min_airspeed_mps=cfg.min_airspeed_mps,
+            max_airspeed_mps=cfg.max_airspeed_mps,
         )
         self._core = self._build(placed, (radius_m, clockwise))
         self._core.adopt_wind(*wind_ned_mps)

@@ -103,3 +103,12 @@ def test_kinematic_roll_lag_matches_config() -> None:
 
     fit = identify_roll_time_constant(AircraftConfig(airframe="kinematic", roll_time_constant_s=0.8))
     assert fit.time_constant_s == pytest.approx(0.8, rel=0.01)
+
+
+@pytest.mark.parametrize(("command", "expected"), [(40.0, 25.0), (0.0, 10.0)])
+def test_airspeed_command_is_clamped(command: float, expected: float) -> None:
+    ac = Aircraft(AircraftConfig(airframe="kinematic"))
+    t = LoopTargets(roll_rad=0.0, course_rad=None, altitude_m=40.0, airspeed_mps=command)
+    for _ in range(300):
+        s = ac.step(0.1, t)
+    assert s.airspeed_mps == pytest.approx(expected, abs=0.01)

@@ -11,7 +11,8 @@ origin], yaw psi [rad, from North clockwise], roll phi [rad, + = right wing down
 
 In the paper's own frame (ENU, psi from East counter-clockwise, phi + = left) this is exactly eq. (2)
 with tan(phi): the conversion is psi_paper = pi/2 - psi, phi_paper = -phi. Integrated by RK4 with the
-inputs held over a step; deterministic.
+inputs held over a step; deterministic. There is no throttle: a forced throttle is reported but does
+not change the airspeed, which follows its command.
 """
 
 from __future__ import annotations
