@@ -286,31 +286,39 @@ class _SixDofCore:
 
     def state(self, time_s: float) -> AircraftState:
         af = self.af
-        x = af.x
-        roll, pitch, yaw = af.euler()
-        vn, ve, vd = af.ground_velocity()
-        va, alpha, beta = af.air_data()
+        pn, pe, pd, u, v, w, e0, e1, e2, e3, p, q, r = af.x
+        e00, e11, e22, e33 = e0 * e0, e1 * e1, e2 * e2, e3 * e3
+        sp = 2.0 * (e0 * e2 - e1 * e3)
+        va = math.sqrt(u * u + v * v + w * w)
+        # Positional construction, rotation inlined: this runs once per step() call.
         return AircraftState(
-            time_s=time_s,
-            north_m=x[0],
-            east_m=x[1],
-            down_m=x[2],
-            v_north_mps=vn,
-            v_east_mps=ve,
-            v_down_mps=vd,
-            u_mps=x[3],
-            v_mps=x[4],
-            w_mps=x[5],
-            roll_rad=roll,
-            pitch_rad=pitch,
-            yaw_rad=yaw,
-            p_radps=x[10],
-            q_radps=x[11],
-            r_radps=x[12],
-            airspeed_mps=va,
-            alpha_rad=alpha,
-            beta_rad=beta,
-            throttle=self.throttle,
+            time_s,
+            pn,
+            pe,
+            pd,
+            (e00 + e11 - e22 - e33) * u
+            + 2.0 * ((e1 * e2 - e3 * e0) * v + (e1 * e3 + e2 * e0) * w)
+            + af.wind_n,
+            2.0 * (e1 * e2 + e3 * e0) * u
+            + (e00 - e11 + e22 - e33) * v
+            + 2.0 * (e2 * e3 - e1 * e0) * w
+            + af.wind_e,
+            2.0 * ((e1 * e3 - e2 * e0) * u + (e2 * e3 + e1 * e0) * v)
+            + (e00 - e11 - e22 + e33) * w
+            + af.wind_d,
+            u,
+            v,
+            w,
+            math.atan2(2.0 * (e0 * e1 + e2 * e3), e00 + e33 - e11 - e22),
+            math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp)),
+            math.atan2(2.0 * (e0 * e3 + e1 * e2), e00 + e11 - e22 - e33),
+            p,
+            q,
+            r,
+            va,
+            math.atan2(w, u),
+            math.asin(v / va),
+            self.throttle,
         )
 
 
