@@ -50,6 +50,18 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
+def _rtf(text: str) -> float | None:
+    if text.lower() == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rtf takes a number or 'max', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("--rtf must be > 0")
+    return value
+
+
 def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--out", type=Path, default=Path(out_default), help="output folder (default: %(default)s)")
     p.add_argument("--airframe", choices=AIRFRAMES, default="6dof", help="emulated airframe (default: 6dof)")
@@ -61,6 +73,8 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                         "casual_drive.csv, a seeded casual-driver log)")
     p.add_argument("--case-timeout", type=float, default=900.0, help="wall-clock bound of one run [s]")
     p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
+    p.add_argument("--rtf", type=_rtf, default=None, metavar="X|max",
+                   help="cap on simulated seconds per wall second (default: max, lockstep paces the run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -97,7 +111,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
     return RunOptions(
         warmup_s=args.warmup_s, steady_s=args.steady_s, airframe=args.airframe, planner=planner,
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
-        case_timeout_s=args.case_timeout, jobs=jobs,
+        case_timeout_s=args.case_timeout, jobs=jobs, real_time_factor=args.rtf,
     )
 
 

@@ -69,6 +69,15 @@ def default_target_log() -> Path:
     return path
 
 
+def emulator_roll_time_constant_s() -> float | None:
+    """1/alpha_phi identified from the emulator's 6-DOF roll step response (autopilot_sim publishes it)."""
+    try:
+        from autopilot_sim.aircraft import ROLL_TIME_CONSTANT_S
+    except ImportError:
+        return None
+    return float(ROLL_TIME_CONSTANT_S)
+
+
 def _target_args(case: CaseSpec, options: RunOptions) -> list[str]:
     if case.scenario == "const_vel":
         return ["--target", "constant-velocity", "--target-speed", f"{options.target_speed_mps:g}",
@@ -97,8 +106,11 @@ def emulator_argv(
         "--target-port", "0",
         "--seed", str(seed),
         "--airframe", options.airframe,
+        "--altitudes", ",".join(f"{h:g}" for h in options.altitudes_m),
         "--duration", f"{options.sim_duration_s:g}",
         "--truth-log", str(paths.truth_log),
+        "--rtf", "max" if options.real_time_factor is None else f"{options.real_time_factor:g}",
+        "--log-level", "WARNING",
     ]
     if options.lockstep:
         argv.append("--lockstep")
@@ -111,7 +123,13 @@ def daemon_config(
     roll_time_constant_s: float | None = None,
 ) -> dict[str, dict[str, Any]]:
     """The daemon's configuration for one run (sections and options of gcs.config)."""
-    planner: dict[str, Any] = {"kind": options.planner, "seed": seed}
+    # Altitudes as flown (emulator --altitudes): a fixed planner spec lets the daemon build (and the
+    # compile cache keep) its planner before the first tick.
+    planner: dict[str, Any] = {
+        "kind": options.planner, "seed": seed, "altitudes_m": list(options.altitudes_m)
+    }
+    if roll_time_constant_s is None:
+        roll_time_constant_s = emulator_roll_time_constant_s()
     if roll_time_constant_s is not None and math.isfinite(roll_time_constant_s) and roll_time_constant_s > 0:
         # the paper's alpha_phi is identified from the aircraft (paper_tables.json notes)
         planner["roll_bandwidth_per_s"] = 1.0 / roll_time_constant_s
@@ -122,6 +140,11 @@ def daemon_config(
             "evasive_target": case.scenario == "evasive",
         },
         "planner": planner,
+        # The paper never gives up: a step that does not converge reuses the previous plan's next
+        # input (s.0.4). The daemon's product failsafe (disengage after a few failures in a row)
+        # would end the experiment, so it is set out of reach here.
+        "safety": {"max_consecutive_failures": 1_000_000},
+        # INFO: the daemon's events (planner ready, engaging, mode confirmed) go to its stderr file
         "recorder": {"run_log": str(paths.run_log), "tlog": "", "log_level": "INFO"},
     }
 

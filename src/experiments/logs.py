@@ -229,9 +229,12 @@ def _columns(rows: Sequence[dict[str, Any]], names: Sequence[str], where: str) -
 
 
 def _read_meta(path: Path, lines: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
-    if not lines or lines[0][1].get("kind") != "meta":
-        raise LogFormatError(f"{path}: the first line must be a meta object")
-    return lines[0][1]
+    """The meta object: the first line by INTERFACES.md; a writer that logs events before it knows the
+    origin (the daemon writes meta with its first tick) is accepted too."""
+    for _, obj in lines:
+        if obj.get("kind") == "meta":
+            return obj
+    raise LogFormatError(f"{path}: no meta object (is the log empty, or did the run never tick?)")
 
 
 def read_truth_log(path: str | Path) -> TruthLog:

@@ -179,9 +179,15 @@ async def run_case(
         "autopilot-sim", tuple(e_argv), paths.stderr("autopilot-sim"), paths.stdout("autopilot-sim")
     )
     async with running(daemon_spec) as daemon:
-        await wait_until_bound(
-            port, min(daemon_ready_timeout_s, options.case_timeout_s), lambda: daemon.check_exit(True)
-        )
+        ready_timeout = min(daemon_ready_timeout_s, options.case_timeout_s)
+        await wait_until_bound(port, ready_timeout, lambda: daemon.check_exit(True))
+        if options.wait_planner_ready_s > 0:
+            # the daemon compiles its planner at start-up; an emulator started before that would fly
+            # through the warm-up unanswered (aircraft not yet GUIDED do not hold the lockstep clock)
+            await wait_for_marker(
+                daemon_spec.stderr_path, PLANNER_READY_MARKERS,
+                min(options.wait_planner_ready_s, ready_timeout), lambda: daemon.check_exit(True),
+            )
         async with running(emulator_spec) as emulator:
             while True:
                 with contextlib.suppress(ProcessTimeoutError):
@@ -218,6 +224,31 @@ async def run_case(
         emulator_argv=tuple(e_argv),
         daemon_argv=tuple(d_argv),
     )
+
+
+#: What the daemon prints on stderr (INFO) once its planner is built (gcs.daemon prebuild).
+PLANNER_READY_MARKERS = ("planner ready", "planner built", "planner prebuilt")
+
+
+def _file_contains(path: Path, markers: tuple[str, ...]) -> bool:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace").lower()
+    except FileNotFoundError:
+        return False
+    return any(m in text for m in markers)
+
+
+async def wait_for_marker(
+    path: Path, markers: tuple[str, ...], timeout_s: float, alive: Callable[[], None]
+) -> bool:
+    """Wait until the text file ``path`` contains one of ``markers``; False after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        alive()
+        if _file_contains(path, markers):
+            return True
+        await asyncio.sleep(0.1)
+    return False
 
 
 def describe_failure(exc: BaseException) -> str:

@@ -106,7 +106,11 @@ class RunOptions:
             casual_drive.csv).
         target_speed_mps: speed of the constant-velocity target [m/s] (paper: 7.5, East).
         lockstep: run the emulator in lockstep with the daemon.
+        real_time_factor: cap on simulated seconds per wall second (None: as fast as lockstep allows).
+        wait_planner_ready_s: start the emulator only once the daemon says its planner is built,
+            waiting at most this long [s] (0: do not wait).
         n_aircraft: aircraft in the emulation (the paper's tables need 2).
+        altitudes_m: altitude of each aircraft above the ground (Table 1: 40, 45 m).
         case_timeout_s: wall-clock bound of one case (emulator and daemon together) [s].
         jobs: cases run at the same time.
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
@@ -121,7 +125,10 @@ class RunOptions:
     target_log: Path | None = None
     target_speed_mps: float = 7.5
     lockstep: bool = True
+    real_time_factor: float | None = 5.0
+    wait_planner_ready_s: float = 120.0
     n_aircraft: int = 2
+    altitudes_m: tuple[float, ...] = (40.0, 45.0)
     case_timeout_s: float = 900.0
     jobs: int = 2
     daemon_extra_args: tuple[str, ...] = field(default=())
@@ -140,8 +147,8 @@ class RunOptions:
             raise ScenarioError("jobs must be >= 1")
         if self.case_timeout_s <= 0:
             raise ScenarioError("case_timeout_s must be > 0")
-        if self.n_aircraft < 1:
-            raise ScenarioError("n_aircraft must be >= 1")
+        if self.n_aircraft < 1 or len(self.altitudes_m) != self.n_aircraft:
+            raise ScenarioError("n_aircraft must be >= 1, with one altitude per aircraft")
         if self.target_log is not None:
             if self.target_log.suffix.lower() not in (".csv", ".gpx"):
                 raise ScenarioError(f"target log {self.target_log} must be a .csv or .gpx file")

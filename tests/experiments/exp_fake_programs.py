@@ -45,6 +45,7 @@ def daemon(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, on_sigint)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, int(port)))
+        print("INFO gcs.daemon: planner ready", file=sys.stderr, flush=True)
         s.settimeout(0.05)
         for _ in range(20 * 120):  # bounded: at most two minutes
             if stop:
