@@ -103,6 +103,8 @@ class Daemon:
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
+        #: set once the full-team planner is built (at start-up when altitudes are configured).
+        self.planner_ready = asyncio.Event()
         self.local_addresses: list[Address] = []
         self.setpoints_sent = 0
 
@@ -203,6 +205,7 @@ class Daemon:
                 if self.mqtt is not None:
                     tg.create_task(self.mqtt.run(), name="mqtt")
                 tg.create_task(self._stop_watch(), name="stop-watch")
+                tg.create_task(self._prebuild(), name="planner-prebuild")
                 self.ready.set()
         except* _ShutdownRequestedError:
             pass
@@ -212,6 +215,19 @@ class Daemon:
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.remove_signal_handler(sig)
+
+    async def _prebuild(self) -> None:
+        """Build (compile) the planner for all aircraft before the first tick when its parameters are
+        known from the configuration, so the first engagement does not wait for a compilation."""
+        if len(self.config.planner.altitudes_m) == 0:
+            self.planner_ready.set()
+            return
+        spec = self.core.full_team_spec()
+        try:
+            await self.worker.prepare(spec)
+        except PlannerWorkerError as exc:
+            self._event(Event("error", "planner build failed", {"error": str(exc)}))
+        self.planner_ready.set()
 
     async def _stop_watch(self) -> None:
         await self._stop.wait()

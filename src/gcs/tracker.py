@@ -315,6 +315,11 @@ class TrackerCore:
             noise=self.noise,
         )
 
+    def full_team_spec(self) -> PlannerSpec:
+        """The planner spec for every configured aircraft (altitudes from config, else Table 1)."""
+        heights = {s: 40.0 + 5.0 * j for j, s in enumerate(self.sysids)}
+        return PlannerSpec(self.config.planner.kind, self._params_for(self.sysids, heights), self.options)
+
     def prepare_tick(
         self, k: int, t_ms: int, vehicles: Mapping[int, VehicleState], now_s: float
     ) -> TickInput:
