@@ -160,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--physics-rate", type=float, default=100.0, metavar="HZ")
     g.add_argument("--loiter-radius", type=float, default=60.0, metavar="M", help="WP_LOITER_RAD [m]")
     g.add_argument("--altitudes", default="40,45", metavar="H1,H2,...", help="aircraft altitudes [m]")
+    g.add_argument(
+        "--initial-mode",
+        choices=["loiter", "guided"],
+        default="loiter",
+        help="start in the warm-up LOITER (default) or already in GUIDED (ArduPlane)",
+    )
     g.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -222,6 +228,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         camera_rate_hz=args.camera_rate,
         physics_rate_hz=args.physics_rate,
         loiter_radius_m=args.loiter_radius,
+        initial_mode=args.initial_mode,
         altitudes_m=_floats(
             args.altitudes, len([p for p in args.altitudes.split(",") if p.strip()]), "--altitudes"
         ),

@@ -333,6 +333,14 @@ class ModeLogic:
         alt = state.altitude_m if p.rtl_altitude_m is None else p.rtl_altitude_m
         return Orbit(self.home_north_m, self.home_east_m, radius, True, alt)
 
+    def start_guided(self, orbit: Orbit) -> None:
+        """Start in GUIDED (ArduPlane) with its own loiter on ``orbit`` (emulator start option)."""
+        if self.profile is not Profile.ARDUPILOT:
+            raise ValueError("only the ArduPlane profile can start in GUIDED")
+        self._clear_forced()
+        self._orbit = orbit
+        self._plane_mode = PlaneMode.GUIDED
+
     def set_plane_mode(self, mode: int, state: AircraftState) -> bool:
         """ArduPlane DO_SET_MODE / SET_MODE: switch to ``mode`` (custom_mode number).
 

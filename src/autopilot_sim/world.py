@@ -195,6 +195,9 @@ class EmulatorConfig:
         altitudes_m: altitude of each aircraft [m above origin]; shorter tuples repeat +5 m steps.
         airspeed_mps: cruise airspeed [m/s].
         roll_limit_deg: ROLL_LIMIT_DEG [deg].
+        initial_mode: ``loiter`` (the paper's warm-up: LOITER / Hold about the target's start) or
+            ``guided`` (ArduPlane only: GUIDED from t = 0, its own loiter on that same circle, so a
+            lockstep run is held by the GCS from the first tick).
     """
 
     n_aircraft: int = 2
@@ -218,6 +221,7 @@ class EmulatorConfig:
     altitudes_m: tuple[float, ...] = (40.0, 45.0)
     airspeed_mps: float = 15.0
     roll_limit_deg: float = 35.0
+    initial_mode: Literal["loiter", "guided"] = "loiter"
 
     def __post_init__(self) -> None:
         require_finite_fields(self)
@@ -252,6 +256,11 @@ class EmulatorConfig:
         )
         require(8.0 <= self.airspeed_mps <= 40.0, "airspeed must be in [8, 40] m/s")
         require(5.0 <= self.roll_limit_deg <= 75.0, "roll limit must be in [5, 75] deg")
+        require(self.initial_mode in ("loiter", "guided"), f"unknown initial mode {self.initial_mode!r}")
+        require(
+            self.initial_mode == "loiter" or self.profile is Profile.ARDUPILOT,
+            "only the ArduPlane profile can start in GUIDED",
+        )
         if self.signing_passphrase is not None:
             require(len(self.signing_passphrase) > 0, "signing passphrase must not be empty")
         if self.target.sysid <= self.n_aircraft:
@@ -420,7 +429,10 @@ class World:
                 )
             )
             ac.start_circling((cn, ce), config.loiter_radius_m, True, alt, wind)
-            modes = ModeLogic(config.profile, mode_params, Orbit(cn, ce, config.loiter_radius_m, True, alt))
+            orbit = Orbit(cn, ce, config.loiter_radius_m, True, alt)
+            modes = ModeLogic(config.profile, mode_params, orbit)
+            if config.initial_mode == "guided":
+                modes.start_guided(orbit)
             params = ParameterTable(config.profile, i + 1, mode_params, config.camera_rate_hz)
             sysid = i + 1
             endpoint = AircraftEndpoint(
@@ -774,7 +786,8 @@ class Emulator:
                     break
                 if end_us is not None and world.time_us >= end_us:
                     break
-            if cfg.lockstep and world.is_tick():
+            at_end = end_us is not None and world.time_us >= end_us
+            if cfg.lockstep and world.is_tick() and not at_end:
                 await self._hold_at_tick()
             if rtf is not None:
                 ahead_s = (world.time_us - sim0_us) * 1e-6 / rtf - (time.monotonic() - wall0)

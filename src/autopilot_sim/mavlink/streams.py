@@ -47,7 +47,10 @@ class StreamScheduler:
         if interval_us is None:
             self._streams[msg_id] = _Stream(None, 0)
             return
-        next_due = -(-now_us // interval_us) * interval_us  # ceil to a multiple of the interval
+        # First instant: the next multiple of the interval strictly after now (at boot: 0 itself).
+        next_due = (
+            0 if now_us == 0 and msg_id not in self._streams else (now_us // interval_us + 1) * interval_us
+        )
         self._streams[msg_id] = _Stream(interval_us, next_due)
 
     def due(self, now_us: int) -> list[int]:
