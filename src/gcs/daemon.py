@@ -87,7 +87,9 @@ class Daemon:
         self.mqtt: MqttBridge | None = None
         self._tg: asyncio.TaskGroup | None = None
         self._stop = asyncio.Event()
-        self._ticks: asyncio.Queue[tuple[int, int, float]] = asyncio.Queue(maxsize=1)
+        # ticks wait in order with a snapshot of the vehicle states at their instant, so a slow solve
+        # does not break the consecutive-sample window of the estimator (bounded: drop the oldest)
+        self._ticks: asyncio.Queue[tuple[int, int, float, dict[int, VehicleState]]] = asyncio.Queue(maxsize=8)
         self._detection_arrived = asyncio.Event()
         self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
         self._connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
@@ -360,7 +362,7 @@ class Daemon:
         if self._ticks.full():
             self._ticks.get_nowait()
             self.ticks_dropped += 1
-        self._ticks.put_nowait((k, t_ms, now))
+        self._ticks.put_nowait((k, t_ms, now, dict(self.vehicles)))
 
     async def _request_streams(self, sysid: int) -> None:
         assert self.link is not None
@@ -425,10 +427,12 @@ class Daemon:
 
     async def _tracker(self) -> None:
         while True:
-            k, t_ms, trigger_wall = await self._ticks.get()
-            await self._wait_detections(t_ms)
+            k, t_ms, trigger_wall, snapshot = await self._ticks.get()
+            if self._ticks.empty():  # live: let this instant's detections arrive, use the latest state
+                await self._wait_detections(t_ms)
+                snapshot = self.vehicles
             now = time.monotonic()
-            tick = self.core.prepare_tick(k, t_ms, self.vehicles, now)
+            tick = self.core.prepare_tick(k, t_ms, snapshot, now)
             for ev in tick.events:
                 self._event(ev)
             if any(ev.what == "disengaged" for ev in tick.events):
