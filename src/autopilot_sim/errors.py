@@ -4,6 +4,8 @@
      +-- InvalidConfigError (ValueError)     a configuration value is outside its domain
      +-- TrimError (ArithmeticError)         the trim routine found no equilibrium
      +-- DriveLogError (ValueError)          a recorded drive (CSV/GPX) cannot be read or used
+     +-- EmulatorStartError (OSError)        the emulator cannot start (socket bind, truth log)
+     +-- TruthLogError (OSError)             the truth log cannot be created or written
 
 Numerical trouble inside a step (for example an aircraft that departs controlled flight) is not an
 exception: the state simply evolves; tests and the truth log show it.
@@ -11,7 +13,14 @@ exception: the state simply evolves; tests and the truth log show it.
 
 from __future__ import annotations
 
-__all__ = ["AutopilotSimError", "DriveLogError", "InvalidConfigError", "TrimError"]
+__all__ = [
+    "AutopilotSimError",
+    "DriveLogError",
+    "EmulatorStartError",
+    "InvalidConfigError",
+    "TrimError",
+    "TruthLogError",
+]
 
 
 class AutopilotSimError(Exception):
@@ -28,3 +37,11 @@ class TrimError(AutopilotSimError, ArithmeticError):
 
 class DriveLogError(AutopilotSimError, ValueError):
     """A recorded drive (CSV or GPX) is malformed, too short, or lacks the required columns."""
+
+
+class EmulatorStartError(AutopilotSimError, OSError):
+    """The emulator could not start: a socket could not be bound or the truth log not created."""
+
+
+class TruthLogError(AutopilotSimError, OSError):
+    """The truth log file cannot be created or written."""

@@ -12,17 +12,13 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from autopilot_sim.errors import AutopilotSimError
+from autopilot_sim.errors import TruthLogError
 from autopilot_sim.messages import AircraftState, Detection, TargetState
 
 __all__ = ["TRUTH_LOG_VERSION", "TruthLog", "TruthLogError"]
 
 TRUTH_LOG_VERSION = 1
 _FLUSH_PERIOD_S = 1.0
-
-
-class TruthLogError(AutopilotSimError, OSError):
-    """The truth log file cannot be created or written."""
 
 
 def _r(x: float, nd: int = 4) -> float:

@@ -41,7 +41,7 @@ from typing import Any, Literal
 from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.aircraft import ROLL_TIME_CONSTANT_S, Aircraft, AircraftConfig
 from autopilot_sim.camera import CameraConfig, GimbalCamera
-from autopilot_sim.errors import AutopilotSimError, InvalidConfigError
+from autopilot_sim.errors import EmulatorStartError, InvalidConfigError
 from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic, Origin
 from autopilot_sim.mavlink.params import ParameterTable
 from autopilot_sim.mavlink.target import TargetEndpoint
@@ -50,7 +50,7 @@ from autopilot_sim.mavlink.vehicle import (
     ID_GLOBAL_POSITION_INT,
     AircraftEndpoint,
 )
-from autopilot_sim.messages import AircraftState, TargetState
+from autopilot_sim.messages import AircraftState, LoopTargets, TargetState
 from autopilot_sim.modes import ModeLogic, ModeParams, Orbit, Profile
 from autopilot_sim.target import (
     CasualDriverConfig,
@@ -93,10 +93,10 @@ _log = logging.getLogger("autopilot_sim.world")
 TargetKind = Literal["constant-velocity", "evasive", "replay", "casual"]
 _MAX_PEERS = 16
 _TRUTH_PERIOD_US = 100_000
-
-
-class EmulatorStartError(AutopilotSimError, OSError):
-    """The emulator could not start (a socket could not be bound, the truth log not created)."""
+#: The mode logic / navigation (orbit guidance) runs at 50 Hz, like ArduPlane's attitude-target
+#: update; the autopilot's inner loops run every physics step. Input re-runs it at the next step.
+_NAV_PERIOD_US = 20_000
+_TARGET_MAX_STEP_US = 100_000
 
 
 def wind_from_speed_direction(speed_mps: float, from_deg: float, gusts: bool = False) -> WindConfig:
@@ -362,7 +362,7 @@ def _make_recorded_target(cfg: EmulatorConfig) -> TargetBehaviour:
 class _AircraftSlot:
     """Everything of one aircraft inside the world (private)."""
 
-    __slots__ = ("aircraft", "camera", "endpoint", "index", "modes", "state", "sysid", "wind")
+    __slots__ = ("aircraft", "camera", "endpoint", "index", "modes", "state", "sysid", "targets", "wind")
 
     def __init__(
         self,
@@ -381,6 +381,7 @@ class _AircraftSlot:
         self.endpoint = endpoint
         self.camera = camera
         self.state: AircraftState = aircraft.state
+        self.targets: LoopTargets | None = None
 
 
 #: (link index, source component, message). Links 0..n-1 are the aircraft, link n the target.
@@ -450,6 +451,12 @@ class World:
             )
         self.roll_time_constant_s = ROLL_TIME_CONSTANT_S
         self._target_hb_next_us = 0
+        self._next_nav_us = 0
+        # Constant-velocity and evasive targets move exactly for a held acceleration whatever the
+        # step, so they are advanced lazily (when observed, on input, at least every 100 ms);
+        # replay and casual drivers run their own feedback at the physics rate.
+        self._target_lazy = config.target.behaviour in ("constant-velocity", "evasive")
+        self._target_pending_us = 0
         self.detections_sent = 0
 
     # -- truth log -------------------------------------------------------------------------------
@@ -513,24 +520,50 @@ class World:
         """Advance by one physics step; returns the messages due at the new instant."""
         now_s = self.time_s
         dt = self._dt_s
+        nav = self.time_us >= self._next_nav_us
+        if nav:
+            self._next_nav_us = (self.time_us // _NAV_PERIOD_US + 1) * _NAV_PERIOD_US
         for s in self.slots:
             event = s.modes.update(s.state, now_s)
             if event is not None:
                 s.endpoint._event(event)
-            targets = s.modes.loop_targets(s.state, now_s)
+                s.targets = None
+            targets = s.targets
+            if nav or targets is None:
+                targets = s.targets = s.modes.loop_targets(s.state, now_s)
             st = s.state
             s.state = s.aircraft.step(dt, targets, s.wind.step(dt, st.airspeed_mps, st.yaw_rad))
-        self.target_state = self.target.step(dt)
         self.time_us += self._step_us
+        if self._target_lazy:
+            self._target_pending_us += self._step_us
+            if self._target_pending_us >= _TARGET_MAX_STEP_US:
+                self._sync_target()
+        else:
+            self.target_state = self.target.step(dt)
         return self._emit()
+
+    def _sync_target(self) -> None:
+        """Bring a lazily stepped target up to the world clock (exact for a held acceleration)."""
+        if self._target_pending_us:
+            self.target_state = self.target.step(self._target_pending_us * 1e-6)
+            self._target_pending_us = 0
 
     def _emit(self) -> list[WorldOutput]:
         now = self.time_us
-        out: list[WorldOutput] = []
         tick = self.is_tick()
+        if not tick and (self.truth is None or now % _TRUTH_PERIOD_US != 0):
+            # Fast path: most physics steps carry no telemetry instant.
+            due = self._target_hb_next_us
+            for s in self.slots:
+                ep = s.endpoint
+                due = min(due, ep.streams.next_due_us, ep.camera_streams.next_due_us)
+            if now < due:
+                return []
+        out: list[WorldOutput] = []
         force = (ID_ATTITUDE, ID_GLOBAL_POSITION_INT) if tick and self.config.lockstep else ()
         truth = self.truth if now % _TRUTH_PERIOD_US == 0 or tick else None
         t_s = self.time_s
+        self._sync_target()
         target_state = self.target_state
         for s in self.slots:
             ep = s.endpoint
@@ -559,8 +592,10 @@ class World:
     def deliver(self, link: int, msg: MavlinkMessage) -> list[WorldOutput]:
         """Hand one decoded message received on ``link`` to its endpoint at the current instant."""
         if link == self.target_index:
+            self._sync_target()  # a new acceleration acts from this instant on
             return [(link, c, m) for c, m in self.target_endpoint.handle(msg, self.time_us)]
         s = self.slots[link]
+        s.targets = None  # input may change what the loops track: recompute at the next step
         return [(link, c, m) for c, m in s.endpoint.handle(msg, self.time_us, s.state)]
 
     def tick_satisfied(self) -> bool:

@@ -425,6 +425,7 @@ def hostile_messages(draw: st.DrawFn) -> Any:
     return mav.MAVLink_mission_request_list_message(ts, tc, draw(_u8))
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(hostile_messages(), min_size=1, max_size=8))
 def test_hostile_field_values_never_crash_or_corrupt(msgs: list[Any]) -> None:

@@ -1,0 +1,100 @@
+"""Real-time factor of the emulator in free run ("as fast as possible").
+
+Two aircraft (6-DOF by default), the ground target, both cameras and the full default telemetry
+(HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE 10 Hz, GLOBAL_POSITION_INT 10 Hz, VFR_HUD,
+EXTENDED_SYS_STATE, camera HEARTBEAT + CAMERA_TRACKING_GEO_STATUS 5 Hz, target HEARTBEAT), real UDP
+sockets, and a plain UDP sink in a separate process draining and counting what arrives. Prints the
+simulated seconds per wall second. Also prints the core World.step rate without sockets.
+
+    python benchmarks/bench_autopilot_sim.py [--sim-seconds 120] [--airframe 6dof|kinematic]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import multiprocessing as mp
+import socket
+import time
+from dataclasses import replace
+from multiprocessing.connection import Connection
+
+from autopilot_sim.world import Emulator, EmulatorConfig, NetworkConfig, World
+
+
+def _sink(port_out: Connection, stop: Connection) -> None:
+    """Drain UDP datagrams until told to stop (bounded: at most 10 min); report the count."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.2)
+    port_out.send(s.getsockname()[1])
+    n = 0
+    nbytes = 0
+    deadline = time.monotonic() + 600.0
+    while time.monotonic() < deadline and not stop.poll():
+        try:
+            data = s.recv(65536)
+        except TimeoutError:
+            continue
+        n += 1
+        nbytes += len(data)
+    port_out.send((n, nbytes))
+    s.close()
+
+
+async def _run(config: EmulatorConfig) -> tuple[float, float, int]:
+    emu = Emulator(config)
+    t0 = time.perf_counter()
+    async with emu:
+        await emu.wait_finished()
+    wall = time.perf_counter() - t0
+    sent = sum(link.transport.stats.datagrams_out for link in emu.links)
+    return emu.world.time_s, wall, sent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sim-seconds", type=float, default=120.0)
+    ap.add_argument("--airframe", choices=["6dof", "kinematic"], default="6dof")
+    args = ap.parse_args()
+
+    # Core stepping, no sockets.
+    world = World(EmulatorConfig(airframe=args.airframe))
+    world.initial_output()
+    steps = 3000
+    t0 = time.perf_counter()
+    n_msgs = 0
+    for _ in range(steps):
+        n_msgs += len(world.step())
+    core = steps * 0.01 / (time.perf_counter() - t0)
+    print(
+        f"core World.step (2 x {args.airframe}, messages built, not packed): {core:6.1f}x real time "
+        f"({n_msgs / (steps * 0.01):.0f} messages per simulated second)"
+    )
+
+    ctx = mp.get_context("spawn")
+    port_r, port_w = ctx.Pipe(duplex=False)
+    stop_r, stop_w = ctx.Pipe(duplex=False)
+    sink = ctx.Process(target=_sink, args=(port_w, stop_r), daemon=True)
+    sink.start()
+    try:
+        port = port_r.recv()
+        cfg = EmulatorConfig(airframe=args.airframe, real_time_factor=None, duration_s=args.sim_seconds)
+        cfg = replace(cfg, network=NetworkConfig("127.0.0.1", 0, 0, ("127.0.0.1", port)))
+        sim_s, wall_s, sent = asyncio.run(_run(cfg))
+        stop_w.send(True)
+        received, nbytes = port_r.recv()
+    finally:
+        sink.join(timeout=5)
+        if sink.is_alive():
+            sink.terminate()
+    print(
+        f"free run, UDP to a draining sink: {sim_s:.0f} s simulated in {wall_s:.2f} s wall = "
+        f"{sim_s / wall_s:6.1f}x real time; {sent} datagrams sent ({sent / sim_s:.0f} per simulated s), "
+        f"{received} received ({nbytes / 1e6:.1f} MB)"
+    )
+
+
+if __name__ == "__main__":
+    main()
