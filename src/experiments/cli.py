@@ -73,8 +73,9 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                         "casual_drive.csv, a seeded casual-driver log)")
     p.add_argument("--case-timeout", type=float, default=900.0, help="wall-clock bound of one run [s]")
     p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
-    p.add_argument("--rtf", type=_rtf, default=None, metavar="X|max",
-                   help="cap on simulated seconds per wall second (default: max, lockstep paces the run)")
+    p.add_argument("--rtf", type=_rtf, default=RunOptions().real_time_factor, metavar="X|max",
+                   help="cap on simulated seconds per wall second; lockstep also waits for the daemon "
+                        "(default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")

@@ -97,7 +97,7 @@ def emulator_argv(
     argv = [
         *program,
         "--aircraft", str(options.n_aircraft),
-        "--wind", f"{wn:.6f},{we:.6f},{wd:.6f}",
+        f"--wind={wn:.6f},{we:.6f},{wd:.6f}",  # '=' because the value may start with '-'
         *_target_args(case, options),
         "--target-start-s", f"{options.warmup_s:g}",
         "--origin", f"{lat},{lon},{alt}",

@@ -130,12 +130,13 @@ class ManagedProcess:
         self._signal_group(signal.SIGKILL)
 
 
-def _tail(path: Path, lines: int = 5) -> str:
+def _tail(path: Path) -> str:
+    """': <last stderr line>' for one-line messages (the whole file is in the run folder)."""
     try:
-        text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        lines = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
     except OSError:
         return ""
-    return (":\n    " + "\n    ".join(text[-lines:])) if text else ""
+    return f": {lines[-1].strip()}" if lines else ""
 
 
 @contextlib.asynccontextmanager

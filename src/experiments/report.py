@@ -38,6 +38,13 @@ COMPUTE_LABELS: dict[str, tuple[str, int]] = {
 }
 
 
+EVASIVE_STANDOFF_NOTE = (
+    "Note: the evasive target applies the planner's worst-case acceleration d*; the standoff baseline "
+    "computes none, so with it the 'evasive' target is not driven at all (it stays where the warm-up "
+    "left it). These rows are therefore not comparable with the min-max ones."
+)
+
+
 @dataclass(frozen=True, slots=True)
 class CaseOutcome:
     """One run's result (or its failure)."""
@@ -202,6 +209,8 @@ def report_markdown(
             table = _tracking_table(summaries, paper, planner, scenario)
             if table:
                 out += [f"### {SCENARIO_TITLES[scenario]}", "", *table, ""]
+                if scenario == "evasive" and planner == "standoff":
+                    out += [EVASIVE_STANDOFF_NOTE, ""]
         table = _compute_table(summaries, paper, planner)
         if table:
             out += ["### Computation (Table 2)", "",
@@ -210,8 +219,25 @@ def report_markdown(
     comparison = _comparison_table(summaries)
     if comparison:
         out += ["## Min-max versus standoff (ours; minmax / standoff, the lower in bold)", "",
-                "Lower is better in every column (for ρ, more negative = stronger distance coordination).",
+                "Lower is better in every column (for ρ, more negative = stronger distance coordination). "
+                "Evasive rows are not like for like (see the note under the standoff Table 4).",
                 "", *comparison, ""]
+    runs = [o for s in summaries for o in s.outcomes if o.error is None and o.notes]
+    if runs:
+        out += ["## Runs", "",
+                "Engaged at: first tick the daemon commanded both aircraft (must precede the window). "
+                "Engaged %: share of the window's ticks with commands.", "",
+                "| Run | wall [s] | sim/wall | engaged at [s] | engaged % | ticks | avg wind error [m/s] |",
+                "|---|---:|---:|---:|---:|---:|---:|"]
+        for o in runs:
+            n = o.notes
+            out.append(
+                f"| {o.planner} {o.case.name} seed {o.seed} | {_fmt(n.get('wall_time_s'), 0)} | "
+                f"{_fmt(n.get('sim_over_wall'), 1)} | {_fmt(n.get('engaged_at_s'), 0)} | "
+                f"{_fmt(n.get('engaged_pct'), 0)} | {_fmt(n.get('ticks_in_window'), 0)} | "
+                f"{_fmt(n.get('avg_wind_error_mps'), 2)} |"
+            )
+        out.append("")
     failures = [(s, e) for s in summaries for e in s.errors]
     if failures:
         out += ["## Failed runs", ""]

@@ -19,10 +19,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from experiments.commands import CasePaths, daemon_config, to_toml
 from experiments.errors import ExperimentError
 from experiments.figures import draw_case_figures
 from experiments.logs import read_run_log, read_truth_log
 from experiments.metrics import SteadyWindow, align, case_metrics
+from experiments.prebuild import warm_planner_cache
 from experiments.report import CaseOutcome
 from experiments.runner import Programs, RunRecord, describe_failure, run_case
 from experiments.scenarios import CaseSpec, RunOptions
@@ -66,10 +68,12 @@ def analyse_run(
     wind_err = np.linalg.norm(aligned.tick_wind_estimate_en_mps - aligned.wind_true_en_mps, axis=1)
     wind_err = wind_err[np.isfinite(wind_err)]
     engaged = run.ticks.engaged[window.contains(run.ticks.t_s)]
+    commanded = run.ticks.t_s[run.ticks.engaged]
     notes = {
         "origin_offset_m": aligned.origin_offset_m,
         "ticks_in_window": float(aligned.tick_t_s.size),
         "engaged_pct": 100.0 * float(engaged.mean()) if engaged.size else math.nan,
+        "engaged_at_s": float(commanded[0]) if commanded.size else math.nan,
         "avg_wind_error_mps": float(wind_err.mean()) if wind_err.size else math.nan,
         "sim_over_wall": record.sim_time_s / record.wall_time_s if record.wall_time_s > 0 else math.nan,
         "wall_time_s": record.wall_time_s,
@@ -125,6 +129,28 @@ async def _run_all(
     return [t.result() for t in tasks]
 
 
+def _warm_caches(plans: Sequence[RunPlan], options: RunOptions, out_dir: Path, verbose: bool) -> None:
+    """Compile each planner once in this process so every daemon finds it in the cache."""
+    for planner in dict.fromkeys(p.planner for p in plans):
+        if planner != "minmax":
+            continue  # nothing to compile
+        plan = next(p for p in plans if p.planner == planner)
+        paths = CasePaths(out_dir / "prebuild")
+        paths.folder.mkdir(parents=True, exist_ok=True)
+        config = daemon_config(plan.case, options.with_planner(planner), plan.seed, paths, 14550)
+        paths.daemon_config.write_text(to_toml(config), encoding="utf-8")
+        if verbose:
+            print(f"preparing the {planner} planner (compiled once, cached)...", file=sys.stderr, flush=True)
+        try:
+            seconds = warm_planner_cache(paths.daemon_config)
+        except Exception as exc:  # a cold cache only costs time: say so and go on
+            print(f"note: could not prebuild the planner ({exc!r}); daemons will compile it",
+                  file=sys.stderr)
+            continue
+        if verbose:
+            print(f"  ready in {seconds:.1f} s", file=sys.stderr)
+
+
 def run_experiments(
     plans: Sequence[RunPlan],
     options: RunOptions,
@@ -132,9 +158,12 @@ def run_experiments(
     programs: Programs | None = None,
     show_progress: bool = True,
     figures: bool = True,
+    warm_cache: bool = True,
 ) -> tuple[list[CaseOutcome], float]:
     """Run and analyse every plan; returns the outcomes (in plan order) and the wall time [s]."""
     start = time.monotonic()
+    if warm_cache:
+        _warm_caches(plans, options, out_dir, show_progress)
     results = asyncio.run(_run_all(plans, options, out_dir, programs or Programs.installed(), show_progress))
     outcomes: list[CaseOutcome] = []
     first_seed: set[tuple[str, str]] = set()

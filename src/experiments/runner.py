@@ -181,7 +181,7 @@ async def run_case(
     async with running(daemon_spec) as daemon:
         ready_timeout = min(daemon_ready_timeout_s, options.case_timeout_s)
         await wait_until_bound(port, ready_timeout, lambda: daemon.check_exit(True))
-        if options.wait_planner_ready_s > 0:
+        if options.wait_planner_ready_s > 0 and options.planner == "minmax":
             # the daemon compiles its planner at start-up; an emulator started before that would fly
             # through the warm-up unanswered (aircraft not yet GUIDED do not hold the lockstep clock)
             await wait_for_marker(
