@@ -33,7 +33,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -42,6 +42,7 @@ from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.aircraft import ROLL_TIME_CONSTANT_S, Aircraft, AircraftConfig
 from autopilot_sim.camera import CameraConfig, GimbalCamera
 from autopilot_sim.errors import EmulatorStartError, InvalidConfigError
+from autopilot_sim.mavlink._ratelimit import RateLimitedLog
 from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic, Origin
 from autopilot_sim.mavlink.params import ParameterTable
 from autopilot_sim.mavlink.target import TargetEndpoint
@@ -677,6 +678,7 @@ class Emulator:
         self._wake = asyncio.Event()
         self._pending: deque[tuple[int, MavlinkMessage]] = deque(maxlen=10_000)
         self.lockstep_timeouts = 0
+        self._reject_log = RateLimitedLog(_log)
         self.wall_start: float | None = None
         self._signing = (
             None
@@ -712,11 +714,16 @@ class Emulator:
         try:
             for s in self.world.slots:
                 t = await self._open_transport((net.host, net.aircraft_port(s.sysid)))
-                codec = MavlinkCodec(s.sysid, 1, signing=self._signing)
+                codec = MavlinkCodec(s.sysid, 1, signing=self._signing, on_rejected=self._rejected)
                 self._links.append(_Link(f"aircraft {s.sysid}", t, codec, net.gcs))
             t = await self._open_transport((net.host, net.target_port))
             self._links.append(
-                _Link("target", t, MavlinkCodec(cfg.target.sysid, 1, signing=self._signing), net.gcs)
+                _Link(
+                    "target",
+                    t,
+                    MavlinkCodec(cfg.target.sysid, 1, signing=self._signing, on_rejected=self._rejected),
+                    net.gcs,
+                )
             )
             if cfg.truth_log is not None:
                 self.world.open_truth_log(cfg.truth_log)
@@ -735,6 +742,10 @@ class Emulator:
             *self.target_address,
             "none" if net.gcs is None else f"{net.gcs[0]}:{net.gcs[1]}",
         )
+
+    def _rejected(self, peer: Hashable, reason: str) -> None:
+        """Codec callback: a datagram (or part of it) was dropped (garbage, bad CRC, unsigned...)."""
+        self._reject_log.warning(f"{peer}:{reason[:40]}", "dropped input from %s: %s", peer, reason)
 
     def request_stop(self) -> None:
         """Ask the clock to stop at the next step (safe from signal handlers)."""

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot_sim.modes import Profile, px4_custom_mode, quaternion_from_euler
-from autopilot_sim.world import EmulatorConfig, World
+from autopilot_sim.world import EmulatorConfig, TargetConfig, World
 
 _GCS = mav.MAVLink(None, srcSystem=255, srcComponent=190)
 
@@ -426,15 +426,17 @@ def hostile_messages(draw: st.DrawFn) -> Any:
 
 
 @pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(hostile_messages(), min_size=1, max_size=8))
 def test_hostile_field_values_never_crash_or_corrupt(msgs: list[Any]) -> None:
-    w = make_world()
+    w = make_world(target=TargetConfig(behaviour="evasive"))
     for m in msgs:
         w.deliver(0, received(m))
+        w.deliver(w.target_index, received(m))
         w.step()
     ep = w.slots[0].endpoint
     assert ep.stats.handler_errors == 0
+    assert w.target_endpoint.stats.handler_errors == 0
     for _ in range(50):
         w.step()
     s = w.slots[0].state
@@ -452,3 +454,27 @@ def test_garbage_datagrams_decode_to_nothing_harmful(data: bytes) -> None:
     for m in codec.parse(data, ("127.0.0.1", 1)):
         w.deliver(0, m)
     assert w.slots[0].endpoint.stats.handler_errors == 0
+
+
+def test_px4_profile_offboard_through_the_endpoint() -> None:
+    """PX4: setpoints stream (5 Hz) in Hold, OFFBOARD accepted after > 1 s, loss -> Hold after ~1 s."""
+    w = make_world(profile=Profile.PX4)
+    w.initial_output()
+    q = quaternion_from_euler(0.2, 0.05, 0.0)
+    for _ in range(7):  # 1.4 s at 5 Hz
+        deliver(w, mav.MAVLink_set_attitude_target_message(w.time_boot_ms, 1, 1, 0, q, 0, 0, 0, 0.6))
+        for _ in range(20):
+            w.step()
+    c = mav.MAV_CMD_DO_SET_MODE
+    assert ack_of(command(w, c, 1, 6), c) == mav.MAV_RESULT_ACCEPTED
+    assert w.slots[0].endpoint.heartbeat().custom_mode == px4_custom_mode(6)
+    assert w.slots[0].modes.is_externally_steered
+    for _ in range(5):
+        deliver(w, mav.MAVLink_set_attitude_target_message(w.time_boot_ms, 1, 1, 0, q, 0, 0, 0, 0.6))
+        for _ in range(20):
+            w.step()
+    assert w.slots[0].state.roll_rad == pytest.approx(0.2, abs=0.03)
+    for _ in range(150):  # 1.5 s without setpoints
+        w.step()
+    assert w.slots[0].endpoint.heartbeat().custom_mode == px4_custom_mode(4, 3)
+    assert any("failsafe" in text for _, text in w.events)

@@ -9,11 +9,15 @@ import math
 import random
 from pathlib import Path
 
+import pymap3d
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mavpeer import MavPeer, ephemeral
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from test_mavlink_endpoint import command, deliver
 
+from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic
 from autopilot_sim.modes import quaternion_from_euler
 from autopilot_sim.world import Emulator, EmulatorConfig, TargetConfig, World
 
@@ -167,6 +171,7 @@ async def _scripted_gcs_run(truth: Path, seed: int, jitter_seed: int) -> int:
         answered = 0
         k_next = 0
         while k_next <= 11:
+
             def tick_seen(p: MavPeer, k: int = k_next) -> bool:
                 return all(
                     any(m.time_boot_ms >= k * 1000 for m in p.messages("GLOBAL_POSITION_INT", sysid=s)[-3:])
@@ -272,3 +277,13 @@ async def test_free_run_keeps_the_requested_real_time_factor() -> None:
         await asyncio.sleep(1.0)
         t = emu.world.time_s
     assert 3.0 <= t <= 4.6
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-6000, 6000), st.floats(-6000, 6000), st.floats(-1500, 200))
+def test_fast_geodetic_conversion_matches_pymap3d(north: float, east: float, down: float) -> None:
+    geo = LocalGeodetic(DEFAULT_ORIGIN)
+    lat, lon, alt = geo.to_geodetic(north, east, down)
+    o = DEFAULT_ORIGIN
+    n2, e2, d2 = pymap3d.geodetic2ned(lat, lon, alt, o.lat_deg, o.lon_deg, o.alt_m)
+    assert math.dist((n2, e2, d2), (north, east, down)) < 0.01  # 1 cm

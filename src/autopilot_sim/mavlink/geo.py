@@ -9,6 +9,7 @@ itself outside that box.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -48,22 +49,30 @@ def _features(n: float, e: float, d: float) -> tuple[float, ...]:
     return (1.0, n, e, d, n * n, n * e, n * d, e * e, e * d, d * d)
 
 
+@functools.lru_cache(maxsize=16)
+def _fit(origin: Origin) -> list[tuple[float, ...]]:
+    """Quadratic coefficients (lat, lon, alt offsets) fitted to pymap3d about ``origin`` (cached)."""
+    grid = np.linspace(-_FIT_HALF_WIDTH_M, _FIT_HALF_WIDTH_M, 17)
+    downs = np.linspace(_FIT_DOWN_MIN_M, _FIT_DOWN_MAX_M, 6)
+    pts = np.array(list(itertools.product(grid, grid, downs)))
+    lat, lon, alt = pymap3d.ned2geodetic(
+        pts[:, 0], pts[:, 1], pts[:, 2], origin.lat_deg, origin.lon_deg, origin.alt_m
+    )
+    n, e, d = pts[:, 0], pts[:, 1], pts[:, 2]
+    feats = np.stack([np.ones_like(n), n, e, d, n * n, n * e, n * d, e * e, e * d, d * d], axis=1)
+    coef: list[tuple[float, ...]] = []
+    for values, base in ((lat, origin.lat_deg), (lon, origin.lon_deg), (alt, origin.alt_m)):
+        c, *_ = np.linalg.lstsq(feats, np.asarray(values) - base, rcond=None)
+        coef.append(tuple(float(x) for x in c))
+    return coef
+
+
 class LocalGeodetic:
     """Fast NED [m] -> (lat [deg], lon [deg], alt AMSL [m]) about ``origin`` (pymap3d-fitted)."""
 
     def __init__(self, origin: Origin) -> None:
         self.origin = origin
-        grid = np.linspace(-_FIT_HALF_WIDTH_M, _FIT_HALF_WIDTH_M, 17)
-        downs = np.linspace(_FIT_DOWN_MIN_M, _FIT_DOWN_MAX_M, 6)
-        pts = np.array(list(itertools.product(grid, grid, downs)))
-        lat, lon, alt = pymap3d.ned2geodetic(
-            pts[:, 0], pts[:, 1], pts[:, 2], origin.lat_deg, origin.lon_deg, origin.alt_m
-        )
-        feats = np.array([_features(*p) for p in pts])
-        self._coef: list[tuple[float, ...]] = []
-        for values, base in ((lat, origin.lat_deg), (lon, origin.lon_deg), (alt, origin.alt_m)):
-            c, *_ = np.linalg.lstsq(feats, np.asarray(values) - base, rcond=None)
-            self._coef.append(tuple(float(x) for x in c))
+        self._coef = _fit(origin)
 
     def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """WGS-84 (lat [deg], lon [deg], alt AMSL [m]) of a local NED point."""

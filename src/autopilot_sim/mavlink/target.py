@@ -39,6 +39,7 @@ class TargetEndpointStats:
     inputs_accepted: int = 0
     inputs_ignored: int = 0
     commands_unsupported: int = 0
+    handler_errors: int = 0
 
 
 class TargetEndpoint:
@@ -73,7 +74,7 @@ class TargetEndpoint:
         try:
             return self._dispatch(msg)
         except Exception as exc:  # never crash on input
-            self.stats.invalid_fields += 1
+            self.stats.handler_errors += 1
             self._rl.warning("target:error", "target: error handling %s: %r", msg.get_type(), exc)
             return []
 
