@@ -133,6 +133,8 @@ class EngagementConfig:
             the same instant from cameras that reported at the previous tick [s].
         evasive_target: EXPERIMENTS ONLY: send the planner's worst-case target acceleration to the
             emulated target (SET_POSITION_TARGET_LOCAL_NED).
+        tick_wait_s: when some aircraft have reported a tick's instant and others have not, plan anyway
+            this long (wall) after the first did, with the laggards' latest states [s].
     """
 
     sysids: tuple[int, ...] = (1, 2)
@@ -143,6 +145,7 @@ class EngagementConfig:
     lost_aircraft_policy: str = "continue"
     evasive_target: bool = False
     detection_wait_s: float = 0.05
+    tick_wait_s: float = 0.25
 
     def __post_init__(self) -> None:
         _check(len(self.sysids) >= 1, "engagement.sysids must not be empty")
@@ -158,6 +161,7 @@ class EngagementConfig:
             "engagement.lost_aircraft_policy must be 'continue' or 'disengage'",
         )
         _check(0.0 <= self.detection_wait_s <= 0.5, "engagement.detection_wait_s must be in [0, 0.5]")
+        _check(0.0 <= self.tick_wait_s <= 1.0, "engagement.tick_wait_s must be in [0, 1]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,17 +227,21 @@ class SafetyConfig:
     Attributes:
         max_detection_age_s: a camera detection older than this (vehicle time) is not used; with none
             left, commanding stops and the aircraft fall back to their own loiter.
+        max_state_age_s: an aircraft whose latest telemetry is older than this (vehicle time) at a tick
+            is left out of the plan for that tick (a team change) and not commanded.
         max_consecutive_failures: planner steps in a row without convergence before disengaging.
         disengage_mode: after a disengagement: ``none`` (leave the mode; the autopilot loiters when
             setpoints stop), ``loiter`` or ``rtl`` (command that mode).
     """
 
     max_detection_age_s: float = 2.5
+    max_state_age_s: float = 1.0
     max_consecutive_failures: int = 5
     disengage_mode: str = "none"
 
     def __post_init__(self) -> None:
         _check(self.max_detection_age_s > 0.0, "safety.max_detection_age_s must be > 0")
+        _check(self.max_state_age_s > 0.0, "safety.max_state_age_s must be > 0")
         _check(self.max_consecutive_failures >= 1, "safety.max_consecutive_failures must be >= 1")
         _check(self.disengage_mode in ("none", "loiter", "rtl"), "safety.disengage_mode: none|loiter|rtl")
 

@@ -77,7 +77,9 @@ class Daemon:
         self.sysids = tuple(config.engagement.sysids)
         self.vehicles: dict[int, VehicleState] = {s: VehicleState(s) for s in self.sysids}
         self.target_heard_s = -float("inf")
-        self.clock = TickClock(config.planner.sample_period_s)
+        self.clock = TickClock(config.planner.sample_period_s, config.engagement.tick_wait_s)
+        self._clock_timer: asyncio.TimerHandle | None = None
+        self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
         self.worker = PlannerWorker(planner_factory, config.planner.worker)
         self._open_endpoint = open_endpoint
@@ -203,6 +205,7 @@ class Daemon:
                     tg.create_task(self.link.receive_forever(i), name=f"rx-{i}")
                 tg.create_task(self.link.heartbeat_forever(cfg.link.heartbeat_period_s), name="gcs-heartbeat")
                 tg.create_task(self._monitor(), name="link-monitor")
+                tg.create_task(self._setpoint_keepalive(), name="setpoint-keepalive")
                 tg.create_task(self._tracker(), name="tracker")
                 if self.mqtt is not None:
                     tg.create_task(self.mqtt.run(), name="mqtt")
@@ -213,22 +216,37 @@ class Daemon:
             pass
         finally:
             self._tg = None
+            if self._clock_timer is not None:
+                self._clock_timer.cancel()
+                self._clock_timer = None
             self._shutdown_io()
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.remove_signal_handler(sig)
 
     async def _prebuild(self) -> None:
-        """Build (compile) the planner for all aircraft before the first tick when its parameters are
-        known from the configuration, so the first engagement does not wait for a compilation."""
+        """Build (compile) the planners before the first tick when their parameters are known from the
+        configuration: the full team first, then every smaller team a loss can leave (see
+        TrackerCore.prebuild_specs), so neither the first engagement nor a team change compiles on the
+        tick path. ``planner_ready`` is set when all are built (compiled C is cached on disk, so a
+        restart only loads it)."""
         if len(self.config.planner.altitudes_m) == 0:
             self.planner_ready.set()
             return
-        spec = self.core.full_team_spec()
-        try:
-            await self.worker.prepare(spec)
-        except PlannerWorkerError as exc:
-            self._event(Event("error", "planner build failed", {"error": str(exc)}))
+        t0 = time.monotonic()
+        specs = self.core.prebuild_specs()
+        for spec in specs:
+            try:
+                await self.worker.prepare(spec)
+            except PlannerWorkerError as exc:
+                self._event(Event("error", "planner build failed", {"error": str(exc)}))
+        self._event(
+            Event(
+                "info",
+                "planners built",
+                {"teams": len(specs), "build_s": time.monotonic() - t0},
+            )
+        )
         self.planner_ready.set()
 
     async def _stop_watch(self) -> None:
@@ -349,20 +367,50 @@ class Daemon:
             due = self.streamer.due(sysid, t)
             if due is not None:
                 self._send_setpoint(sysid, due[0], due[1])
+        self._update_clock(now)
+
+    def _update_clock(self, now: float) -> None:
+        """Tick detection (see TickClock); arms a wall-clock timer when some aircraft lag."""
         if self.core.frame is None:
             return
         timeout = self.config.link.link_timeout_s
-        times = [telemetry_time_ms(v) for v in self.vehicles.values() if v.connected(now, timeout)]
-        k = self.clock.update(
-            [t for t in times if t is not None] if all(t is not None for t in times) else []
-        )
+        times = [
+            t
+            for t in (telemetry_time_ms(v) for v in self.vehicles.values() if v.connected(now, timeout))
+            if t is not None
+        ]
+        k = self.clock.update(times, now)
         if k is None:
+            pending = self.clock.pending_since_s
+            if pending is not None and self._clock_timer is None and not self._stop.is_set():
+                delay = max(0.0, pending + self.clock.wait_s - now) + 1e-3
+                self._clock_timer = asyncio.get_running_loop().call_later(delay, self._on_clock_timer)
             return
+        if self._clock_timer is not None:
+            self._clock_timer.cancel()
+            self._clock_timer = None
         t_ms = round(k * self.clock.period_ms)
         if self._ticks.full():
             self._ticks.get_nowait()
             self.ticks_dropped += 1
         self._ticks.put_nowait((k, t_ms, now, dict(self.vehicles)))
+
+    def _on_clock_timer(self) -> None:
+        self._clock_timer = None
+        self._update_clock(time.monotonic())
+
+    async def _setpoint_keepalive(self) -> None:
+        """Repeat each streamed setpoint on the wall clock when the vehicle-time schedule has not sent
+        it for a period (its telemetry is lost or its clock is held in lockstep): ArduPlane drops a
+        forced axis 3 s after the last message, whether or not we hear the aircraft."""
+        period = 1.0 / self.config.setpoints.rate_hz
+        while True:
+            await asyncio.sleep(period / 2.0)
+            now = time.monotonic()
+            for s in self.streamer.sysids:
+                cmd = self.streamer.command(s)
+                if cmd is not None and now - self._last_sent_wall.get(s, -float("inf")) >= period:
+                    self._send_setpoint(s, cmd[0], cmd[1])
 
     async def _request_streams(self, sysid: int) -> None:
         assert self.link is not None
@@ -561,6 +609,8 @@ class Daemon:
         msg = attitude_setpoint(self.core.profile, sysid, roll, stamp_ms, self.config.setpoints, yaw)
         sent = self.link.send(msg, sysid)
         self.setpoints_sent += int(sent)
+        if sent:
+            self._last_sent_wall[sysid] = time.monotonic()
         return sent
 
     async def _take_control(self, sysid: int) -> None:

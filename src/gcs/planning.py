@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import multiprocessing
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 from gcs.errors import PlannerWorkerError
 from planner import Measurement, Planner, PlanResult, SolverOptions, TrackingParams
 
-__all__ = ["PlannerFactory", "PlannerSpec", "PlannerWorker", "make_planner"]
+__all__ = ["SINGLE_THREAD_ENV", "PlannerFactory", "PlannerSpec", "PlannerWorker", "make_planner"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,13 +66,20 @@ class _Cache:
 
 _PROCESS_CACHE: _Cache | None = None
 
+#: BLAS/OpenMP thread counts for the solver: its matrices are ~70x70, where a threaded BLAS is 10-100x
+#: slower (reference notes s.1). They must be in the environment before numpy is imported.
+SINGLE_THREAD_ENV = {
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "BLIS_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+}
+
 
 def _process_init(factory: PlannerFactory) -> None:
     global _PROCESS_CACHE
-    import os
-
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     _PROCESS_CACHE = _Cache(factory)
 
 
@@ -112,6 +120,12 @@ class PlannerWorker:
     def _new_executor(self) -> concurrent.futures.Executor:
         if self.mode == "thread":
             return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcs-planner")
+        # The worker process imports numpy while unpickling its initializer (gcs -> planner -> numpy),
+        # before any initializer code runs, so the thread limits go into the environment it inherits
+        # (unless the operator set them). The daemon's own numpy work is 2x2 fusion: single-threaded
+        # BLAS is right there too.
+        for var, value in SINGLE_THREAD_ENV.items():
+            os.environ.setdefault(var, value)
         return concurrent.futures.ProcessPoolExecutor(
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),

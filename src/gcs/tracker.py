@@ -9,6 +9,7 @@ requests, commands, events); nothing here touches a socket, a clock or the plann
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -51,22 +52,44 @@ FloatArray = NDArray[np.float64]
 class TickClock:
     """Detects control ticks k (time k T_s) on vehicle time.
 
-    Tick k happens when every aircraft holding the clock has reported telemetry at or after k T_s;
-    each tick is reported once. A vehicle clock that jumps back by more than a minute (reboot of the
+    Tick k happens when every aircraft holding the clock has reported telemetry at or after k T_s, or,
+    when some lag, ``wait_s`` of wall time after the first one did (a lost datagram or a silent
+    aircraft must not stop the others from being served; the laggards' latest states are used, and an
+    aircraft whose state is too old is left out of the plan by :meth:`TrackerCore.prepare_tick`).
+    Each tick is reported once. A vehicle clock that jumps back by more than a minute (reboot of the
     emulator) restarts the count.
+
+    Assumption (docs/INTERFACES.md section 1): all aircraft share one vehicle clock (the emulator's world
+    clock; for real aircraft, autopilots synchronised by GPS time). Aircraft with separate boot clocks
+    would need per-aircraft offsets against a reference clock before their times are compared here.
     """
 
-    def __init__(self, sample_period_s: float) -> None:
+    def __init__(self, sample_period_s: float, wait_s: float = 0.25) -> None:
         self.period_ms = sample_period_s * 1000.0
+        self.wait_s = wait_s
         self.last_k: int | None = None
+        #: wall time at which some (not all) aircraft first reported the next tick, if pending.
+        self.pending_since_s: float | None = None
 
-    def update(self, times_ms: Sequence[int]) -> int | None:
+    def update(self, times_ms: Sequence[int], now_s: float = 0.0) -> int | None:
         if not times_ms:
             return None
-        k = int(min(times_ms) // self.period_ms)
-        if self.last_k is None or k > self.last_k or k < self.last_k - 60_000 / self.period_ms:
-            self.last_k = k
-            return k
+        k_all = int(min(times_ms) // self.period_ms)
+        k_any = int(max(times_ms) // self.period_ms)
+        last = self.last_k
+        if last is not None and k_any < last - 60_000 / self.period_ms:
+            last = None  # the vehicle clock went back: reboot
+        if last is None or k_all > last:
+            self.last_k = k_all
+            self.pending_since_s = None
+            return k_all
+        if k_any > last:
+            if self.pending_since_s is None:
+                self.pending_since_s = now_s
+            if now_s - self.pending_since_s >= self.wait_s:
+                self.last_k = k_any
+                self.pending_since_s = None
+                return k_any
         return None
 
 
@@ -165,6 +188,8 @@ class TrackerCore:
         self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
         self.failures = FailureCounter(config.safety.max_consecutive_failures)
         self.session: _Session | None = None
+        #: aircraft left out of the current plan because their telemetry was too old at the tick.
+        self.stale: set[int] = set()
         self.mqtt_detections: dict[int, Detection] = {}
         p = config.planner
         self.noise = GeolocationNoise(p.sigma_position_m, p.sigma_altitude_m, math.radians(p.sigma_euler_deg))
@@ -320,6 +345,20 @@ class TrackerCore:
         heights = {s: 40.0 + 5.0 * j for j, s in enumerate(self.sysids)}
         return PlannerSpec(self.config.planner.kind, self._params_for(self.sysids, heights), self.options)
 
+    def prebuild_specs(self, max_teams: int = 16) -> list[PlannerSpec]:
+        """The specs worth building at start-up: the full team, then the teams left after losing
+        aircraft (largest first), at most ``max_teams`` in all. Only meaningful when the altitudes are
+        configured (otherwise they come from telemetry at the first tick)."""
+        specs = [self.full_team_spec()]
+        heights = {s: 40.0 + 5.0 * j for j, s in enumerate(self.sysids)}
+        for size in range(len(self.sysids) - 1, 0, -1):
+            for team in itertools.combinations(self.sysids, size):
+                if len(specs) >= max_teams:
+                    return specs
+                params = self._params_for(team, heights)
+                specs.append(PlannerSpec(self.config.planner.kind, params, self.options))
+        return specs
+
     def prepare_tick(
         self, k: int, t_ms: int, vehicles: Mapping[int, VehicleState], now_s: float
     ) -> TickInput:
@@ -329,6 +368,26 @@ class TrackerCore:
         if self.frame is None:
             return tick
         ready = {s: self.ready(vehicles.get(s), now_s) for s in self.sysids}
+        max_age_ms = self.config.safety.max_state_age_s * 1000.0
+        for s in self.sysids:
+            vs = vehicles.get(s)
+            tt = telemetry_time_ms(vs) if vs is not None else None
+            stale = ready[s] and (tt is None or t_ms - tt > max_age_ms)
+            if stale:
+                ready[s] = False
+            if stale != (s in self.stale):
+                if stale:
+                    self.stale.add(s)
+                    events.append(
+                        Event(
+                            "warning",
+                            "aircraft telemetry stale at the tick: left out of the plan",
+                            {"sysid": s, "age_s": None if tt is None else (t_ms - tt) * 1e-3},
+                        )
+                    )
+                else:
+                    self.stale.discard(s)
+                    events.append(Event("info", "aircraft telemetry fresh again", {"sysid": s}))
         for s in self.sysids:
             if not ready[s] and self.authority[s] is Authority.REQUESTING:
                 self.authority[s] = Authority.STANDBY
