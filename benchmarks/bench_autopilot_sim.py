@@ -43,14 +43,16 @@ def _sink(port_out: Connection, stop: Connection) -> None:
     s.close()
 
 
-async def _run(config: EmulatorConfig) -> tuple[float, float, int]:
+async def _run(config: EmulatorConfig) -> tuple[float, float, float, int]:
     emu = Emulator(config)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     async with emu:
         await emu.wait_finished()
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     sent = sum(link.transport.stats.datagrams_out for link in emu.links)
-    return emu.world.time_s, wall, sent
+    return emu.world.time_s, wall, cpu, sent
 
 
 def main() -> None:
@@ -63,13 +65,13 @@ def main() -> None:
     world = World(EmulatorConfig(airframe=args.airframe))
     world.initial_output()
     steps = 3000
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     n_msgs = 0
     for _ in range(steps):
         n_msgs += len(world.step())
-    core = steps * 0.01 / (time.perf_counter() - t0)
+    core = steps * 0.01 / (time.process_time() - t0)
     print(
-        f"core World.step (2 x {args.airframe}, messages built, not packed): {core:6.1f}x real time "
+        f"core World.step (2 x {args.airframe}, messages built, not packed): {core:6.1f}x per CPU second "
         f"({n_msgs / (steps * 0.01):.0f} messages per simulated second)"
     )
 
@@ -82,7 +84,7 @@ def main() -> None:
         port = port_r.recv()
         cfg = EmulatorConfig(airframe=args.airframe, real_time_factor=None, duration_s=args.sim_seconds)
         cfg = replace(cfg, network=NetworkConfig("127.0.0.1", 0, 0, ("127.0.0.1", port)))
-        sim_s, wall_s, sent = asyncio.run(_run(cfg))
+        sim_s, wall_s, cpu_s, sent = asyncio.run(_run(cfg))
         stop_w.send(True)
         received, nbytes = port_r.recv()
     finally:
@@ -91,7 +93,8 @@ def main() -> None:
             sink.terminate()
     print(
         f"free run, UDP to a draining sink: {sim_s:.0f} s simulated in {wall_s:.2f} s wall = "
-        f"{sim_s / wall_s:6.1f}x real time; {sent} datagrams sent ({sent / sim_s:.0f} per simulated s), "
+        f"{sim_s / wall_s:6.1f}x real time ({sim_s / cpu_s:.1f}x per CPU second of the emulator); "
+        f"{sent} datagrams sent ({sent / sim_s:.0f} per simulated s), "
         f"{received} received ({nbytes / 1e6:.1f} MB)"
     )
 

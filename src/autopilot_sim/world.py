@@ -816,7 +816,7 @@ class Emulator:
         # Free run yields to the event loop every `chunk` steps (about 10 ms of wall time).
         chunk_steps = max(1, round(0.01 * cfg.physics_rate_hz * (rtf if rtf is not None else 1.0)))
         if rtf is None:
-            chunk_steps = max(1, round(0.02 * cfg.physics_rate_hz))  # 20 ms sim between yields
+            chunk_steps = max(1, round(0.1 * cfg.physics_rate_hz))  # 100 ms sim (~2 ms wall) per yield
         wall0 = time.monotonic()
         self.wall_start = wall0
         sim0_us = world.time_us
