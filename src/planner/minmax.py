@@ -96,6 +96,13 @@ class MinMaxSettings:
         escape_gradient: when ||grad L||_inf is below this while an eps is still above
             ``eps_tolerance`` (the iterate is near a stationary point that is not a local saddle),
             step along the offending player's direction of wrong curvature (see ``_escape``).
+        curvature_steps: when W_zz (barrier terms included) is not negative definite within
+            ``eps_tolerance``, take a max-player step (u fixed) of a modified Newton method on the
+            barrier merit f + mu sum log Fz instead of the eps-shifted joint step (see
+            ``_curvature_step_z``); symmetric for the min player when the Schur complement is not
+            positive definite.
+        hold_mu_on_escape: do not decrease mu at iterations that needed a curvature step.
+        second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
     """
 
@@ -114,6 +121,9 @@ class MinMaxSettings:
     fraction_to_boundary: float = 0.99
     max_backtracks: int = 40
     escape_gradient: float = 0.0
+    curvature_steps: bool = True
+    hold_mu_on_escape: bool = True
+    second_order_corrections: int = 2
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -458,11 +468,30 @@ class MinMaxProblem:
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
             dscale = lam / big_f if m else np.zeros(0)
             w_mat = hess - (jac.T * (sign * dscale)) @ jac if m else hess
+            if st.curvature_steps and self.n_z and self.n_fz and self._zz_wrong(w_mat, st.eps_tolerance):
+                if iteration >= st.max_iterations:
+                    status = MinMaxStatus.MAX_ITERATIONS
+                    break
+                if st.deadline is not None and time.perf_counter() > st.deadline:
+                    status = MinMaxStatus.TIME_LIMIT
+                    break
+                step = self._curvature_step_z(v, lam, p, g, big_f, jac, w_mat, mu, st)
+                if step is not None:
+                    if record:
+                        history.append((grad_norm, comp, mu, -step[2], math.nan))
+                    v, lam = step[0], step[1]
+                    iteration += 1
+                    escapes += 1
+                    continue
             # inertia-controlled factorisation
             factors = None
+            timed_out = False
             for _ in range(st.max_inertia_tries):
                 factors, failed = self._factor(w_mat, eps_u, eps_z)
                 if factors is not None:
+                    break
+                if st.deadline is not None and time.perf_counter() > st.deadline:
+                    timed_out = True
                     break
                 if failed == "z":
                     eps_z = max(eps_z * st.eps_growth, st.eps_initial)
@@ -473,7 +502,7 @@ class MinMaxProblem:
                     if eps_u > st.eps_max:
                         break
             if factors is None:
-                status = MinMaxStatus.INERTIA_FAILURE
+                status = MinMaxStatus.TIME_LIMIT if timed_out else MinMaxStatus.INERTIA_FAILURE
                 break
             if record:
                 history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z)))
@@ -520,7 +549,26 @@ class MinMaxProblem:
             dv = dv0 + mu * dv1
             jdv = jdv0 + mu * jdv1
             dlam = mu * inv_f - lam - dscale * jdv
+            if m and st.second_order_corrections:
+                # second-order correction for curved constraints: with q = F(v + dv) - F - J dv the
+                # complementarity row lam (F + J dv + q) + F dlam = mu gives W dv_c = J^T S (lam/F) q
+                # (same factors); a nearly active concave constraint then moves along its arc
+                # instead of along its tangent.
+                for _ in range(st.second_order_corrections):
+                    f1 = self._cons(v + dv, p)[0]
+                    if not np.all(np.isfinite(f1)):
+                        break
+                    q = f1 - big_f - jdv
+                    q = np.where(q < -0.1 * big_f, q, 0.0)
+                    if not np.any(q):
+                        break
+                    corr = self._backsolve(factors, w_mat, (jac.T @ (sign * dscale * q)).reshape(-1, 1))[:, 0]
+                    dv = dv + corr
+                    jdv = jac @ dv
+                    dlam = mu * inv_f - lam - dscale * (jdv + q)
             alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
+            if m:
+                alpha = min(alpha, self._curved_step(v, dv, big_f, jdv, p, st.fraction_to_boundary))
             # backtrack on the true constraints
             ok = False
             for _ in range(st.max_backtracks + 1):
@@ -552,6 +600,91 @@ class MinMaxProblem:
             eps_u = eps_u * st.eps_shrink if eps_u > st.eps_initial else 0.0
             eps_z = eps_z * st.eps_shrink if eps_z > st.eps_initial else 0.0
         return self._result(status, v, lam, p, iteration, grad_norm, comp, eps_u, eps_z, mu, t_start, history)
+
+    def _zz_wrong(self, w_mat: FloatArray, tol: float) -> bool:
+        """True if W_zz + tol I is not negative definite (the max player's inertia is wrong)."""
+        nu = self.n_u
+        a = -w_mat[nu:, nu:]
+        a = a + tol * np.eye(self.n_z)
+        return _chol(a) is None
+
+    def _curvature_step_z(
+        self, v: FloatArray, lam: FloatArray, p: FloatArray, g: FloatArray, big_f: FloatArray,
+        jac: FloatArray, w_mat: FloatArray, mu: float, st: MinMaxSettings,
+    ) -> tuple[FloatArray, FloatArray, float] | None:
+        """One max-player step (u fixed) of a modified Newton method with negative curvature.
+
+        The merit is the max player's barrier function phi(z) = f + mu sum log Fz. With W_zz =
+        Q diag(ev) Q^T (barrier terms included), the direction is the Newton direction of the matrix
+        Q diag(-max(|ev|, floor)) Q^T (wrong-signed eigenvalues flipped, a Gill-Murray / More-Sorensen
+        style modification: an ascent direction of phi), plus, along the top eigenvector q (positive
+        curvature: phi grows in both senses), a component in the sense that increases phi, as long as
+        the linearised constraints allow. The step length is the fraction-to-boundary length of the
+        linearised constraints, then halved until the true constraints are strictly positive and phi
+        has increased. The moved player's multipliers are reset to mu / Fz (the barrier's).
+
+        Returns (v, lam, alpha) or None if no trial point increased phi.
+        """
+        nu = self.n_u
+        rows = slice(self.n_fu, None)
+        fz = big_f[rows]
+        jz = jac[rows, nu:]
+        gphi = g[nu:] + jz.T @ (mu / fz)
+        ev, q = np.linalg.eigh(w_mat[nu:, nu:])
+        floor = max(1e-8, 1e-8 * float(np.max(np.abs(ev))))
+        mag = np.maximum(np.abs(ev), floor)
+        coef = (q.T @ gphi) / mag
+        qt = q[:, -1]
+        gq = float(qt @ gphi)
+        base_dir = q[:, :-1] @ coef[:-1]
+        tau = st.fraction_to_boundary
+
+        def boundary(d: FloatArray) -> float:
+            jd = jz @ d
+            neg = jd < 0.0
+            return float(np.min(-fz[neg] / jd[neg])) if np.any(neg) else math.inf
+
+        def merit(vv: FloatArray) -> tuple[float, FloatArray] | None:
+            out = self._cons(vv, p)
+            ff = out[0]
+            if not (np.all(ff > 0.0) and np.all(np.isfinite(ff))):
+                return None
+            return float(out[1][0]) + mu * float(np.sum(np.log(ff[rows]))), ff.copy()
+
+        base = merit(v)
+        if base is None:
+            return None
+        senses = [1.0 if gq >= 0.0 else -1.0]
+        if abs(gq) <= 1e-3 * (float(np.linalg.norm(gphi)) + 1e-12) or abs(gq) < 1e-10:
+            senses.append(-senses[0])
+        best: tuple[float, FloatArray, FloatArray, float] | None = None
+        for s in senses:
+            t_nc = boundary(s * qt)
+            length = max(abs(float(coef[-1])), min(tau * t_nc, 1e3) if math.isfinite(t_nc) else 1e3)
+            d = base_dir + s * length * qt
+            a_max = boundary(d)
+            alpha = min(1.0, tau * a_max) if math.isfinite(a_max) else 1.0
+            full = np.zeros_like(v)
+            full[nu:] = alpha * d
+            alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)
+            for _ in range(st.max_backtracks + 1):
+                trial = v.copy()
+                trial[nu:] += alpha * d
+                val = merit(trial)
+                if val is not None and val[0] > base[0]:
+                    if best is None or val[0] > best[0]:
+                        best = (val[0], trial, val[1], alpha)
+                    break
+                alpha *= 0.5
+        if best is None:
+            return None
+        _, v_new, f_new, alpha = best
+        # multipliers: keep each product lam F (constraints that did not move keep their lam), never
+        # below the barrier's mu / F
+        lam_new = lam.copy()
+        lam_new[rows] = np.maximum(lam[rows] * (fz / f_new[rows]), mu / f_new[rows]) if 0 else \
+            lam[rows] * (fz / f_new[rows])
+        return v_new, lam_new, alpha
 
     def _escape(
         self, v: FloatArray, lam: FloatArray, p: FloatArray, w_mat: FloatArray, mu: float, max_player: bool
@@ -694,6 +827,32 @@ class MinMaxProblem:
         elif ls is not None:
             out[:nu] = _trsolve(ls, _trsolve(ls, r_u), trans=1)
         return out
+
+    def _curved_step(self, v: FloatArray, dv: FloatArray, big_f: FloatArray, jdv: FloatArray,
+                     p: FloatArray, tau: float) -> float:
+        """Fraction-to-boundary length for curved constraints: tau times the smallest positive root of
+        F + alpha J dv - alpha^2 b, with b = F + J dv - F(v + dv) from one evaluation at the full step.
+
+        Exact for quadratic constraints (the speed bound of the MPC/MHE is one); for others a good
+        first guess that the true-constraint backtracking then checks. A nearly active curved
+        constraint otherwise cuts the linearised step by many halvings (the step follows the tangent).
+        """
+        f1 = self._cons(v + dv, p)[0]
+        if not np.all(np.isfinite(f1)):
+            return 1.0
+        b = big_f + jdv - f1
+        curved = b > 1e-14 * (1.0 + np.abs(big_f))
+        if not np.any(curved):
+            return 1.0
+        a = jdv[curved]
+        bb = b[curved]
+        ff = big_f[curved]
+        disc = np.sqrt(a * a + 4.0 * bb * ff)
+        # positive root of bb t^2 - a t - ff = 0, written to avoid cancellation
+        with np.errstate(divide="ignore", invalid="ignore"):
+            roots = np.where(a > 0.0, (a + disc) / (2.0 * bb), 2.0 * ff / (disc - a))
+        roots = np.where(np.isfinite(roots) & (roots > 0.0), roots, np.inf)
+        return min(1.0, tau * float(np.min(roots)))
 
     @staticmethod
     def _max_step(big_f: FloatArray, jdv: FloatArray, lam: FloatArray, dlam: FloatArray, tau: float) -> float:
