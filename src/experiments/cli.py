@@ -21,7 +21,7 @@ from experiments.figures import draw_case_figures
 from experiments.logs import read_run_log, read_truth_log
 from experiments.metrics import SteadyWindow, align, case_metrics
 from experiments.paper import load_paper_tables
-from experiments.report import CaseSummary, report_json, report_markdown, summarise
+from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
 
@@ -178,16 +178,15 @@ def _demo(args: argparse.Namespace) -> int:
     outcomes, wall = run_experiments(plans, options, args.out, show_progress=not args.quiet)
     summaries = summarise(outcomes)
     md = _write_reports(args.out, summaries, _header(options, wall, (args.planner,), 1), args.json)
-    text = md.read_text(encoding="utf-8")
-    start = text.find("### ")
-    end = text.find("## Figures")
-    print(text[start:end].rstrip() if start >= 0 else text)
     o = outcomes[0]
+    print(summary_table(summaries[0], load_paper_tables()))
     if o.error:
         print(f"\ndemo failed: {o.error}\nlogs: {o.folder}", file=sys.stderr)
         return 1
+    engaged_at = o.notes.get("engaged_at_s", float("nan"))
     print(f"\nsimulated {options.sim_duration_s:g} s in {wall:.1f} s wall "
-          f"({options.sim_duration_s / wall:.1f}x real time)")
+          f"({options.sim_duration_s / wall:.1f}x real time); "
+          f"the daemon took control at t = {engaged_at:.0f} s")
     print("figures:\n" + "\n".join(f"  {f}" for f in o.figures))
     print(f"report: {md}\nlogs: {o.folder}")
     return 0

@@ -19,7 +19,7 @@ from experiments.metrics import ComputeMetrics, Spread, TrackingMetrics, summari
 from experiments.paper import COMPUTE_COLUMNS, SCENARIOS, TRACKING_ROWS, WIND_SPEEDS_MPS, PaperTables
 from experiments.scenarios import SCENARIO_TITLES, CaseSpec
 
-__all__ = ["CaseOutcome", "CaseSummary", "report_json", "report_markdown", "summarise"]
+__all__ = ["CaseOutcome", "CaseSummary", "report_json", "report_markdown", "summarise", "summary_table"]
 
 ROW_LABELS: dict[str, tuple[str, str, int]] = {
     "avg_g_m2": ("avg g(x)", "m²", 1),
@@ -187,6 +187,22 @@ def _comparison_table(summaries: Sequence[CaseSummary]) -> list[str]:
     tally = " | ".join(f"{wins[r]}/{len(pairs)}" for r in TRACKING_ROWS)
     lines.append(f"| min-max better in | {tally} |")
     return lines
+
+
+def summary_table(summary: CaseSummary, paper: PaperTables) -> str:
+    """A short paper-vs-ours table of one case (the demo's closing table)."""
+    c = summary.case
+    lines = [f"{c.title}, planner {summary.planner}", "", "| Statistic | Units | paper | ours |",
+             "|---|---|---:|---:|"]
+    for row in TRACKING_ROWS:
+        label, units, digits = ROW_LABELS[row]
+        theirs = _fmt(paper.tracking_value(c.scenario, c.wind_speed_mps, row), digits)
+        lines.append(f"| {label} | {units} | {theirs} | {_fmt_spread(summary.tracking.get(row), digits)} |")
+    for col in ("mean_ms", "converge_pct"):
+        label, digits = COMPUTE_LABELS[col]
+        theirs = _fmt(paper.compute_value(c.scenario, c.wind_speed_mps, col), digits)
+        lines.append(f"| solve time {label} | | {theirs} | {_fmt_spread(summary.compute.get(col), digits)} |")
+    return "\n".join(lines)
 
 
 def report_markdown(

@@ -103,3 +103,13 @@ def test_cli_analyse(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 def test_cli_reports_errors_without_a_traceback(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["reproduce", "--cases", "nonsense"]) == 2
     assert "unknown case" in capsys.readouterr().err
+
+
+def test_summary_table_of_one_case(tmp_path: Path) -> None:
+    from experiments.report import summary_table
+
+    case = CaseSpec("log", 3.0)
+    (summary,) = summarise([CaseOutcome(case, "minmax", 1, tmp_path, _tm(150.0, -0.2), _cm())])
+    text = summary_table(summary, load_paper_tables())
+    assert "| avg g(x) | m² | 135.0 | 150.0 |" in text  # paper Table 5, 3 m/s
+    assert "| solve time % converge | | 91 | 95 |" in text
