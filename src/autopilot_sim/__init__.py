@@ -17,6 +17,7 @@ from autopilot_sim.aircraft import (
 from autopilot_sim.autopilot.guidance import orbit_loop_targets
 from autopilot_sim.camera import CameraConfig, GimbalCamera
 from autopilot_sim.messages import AircraftState, Detection, LoopTargets, TargetState
+from autopilot_sim.navigation import NavigationError, NavigationNoiseConfig, NavigationPose
 from autopilot_sim.target import (
     CASUAL_DRIVE_CSV,
     CasualDriverConfig,
@@ -58,6 +59,9 @@ __all__ = [
     "EvasiveTarget",
     "GimbalCamera",
     "LoopTargets",
+    "NavigationError",
+    "NavigationNoiseConfig",
+    "NavigationPose",
     "NetworkConfig",
     "ReplayConfig",
     "ReplayTarget",

@@ -12,7 +12,15 @@ the LOS to NED with the aircraft's NOISY Euler angles and intersecting it with t
     s_hat   = p_aircraft + n_s,  n_s ~ N(0, diag(sigma_p^2, sigma_p^2, sigma_a^2))   (N, E, D)
     o_hat   = s_hat + (-s_hat_down / l_hat_down) l_hat
 
-Table 1: sigma_p = 2.5 m, sigma_a = 4 m, sigma_theta = 3 deg. The error is the outcome of that
+Table 1: sigma_p = 2.5 m, sigma_a = 4 m, sigma_theta = 3 deg.
+
+Where the noisy pose comes from: in the emulator (``autopilot_sim.world``) with navigation noise on
+(the default), it is the aircraft's navigation estimate of that instant
+(:class:`autopilot_sim.navigation.NavigationError`, passed as ``pose``), the same one its telemetry
+reports, so detections and telemetry are consistent as on a real aircraft, and the camera adds no
+error of its own (ideal gimbal: the paper takes the camera's attitude error to be the aircraft's).
+Without a ``pose`` (navigation noise off, or this block used alone) the camera draws the n_s and
+n_theta above itself, independently per frame, from :class:`CameraConfig`. The error is the outcome of that
 geometry, not a draw from a covariance; its covariance is, to first order, the model of
 reference/notes.md section 4 (tested by Monte Carlo). Frames: NED about the origin, 3-2-1 Euler
 angles, aerospace convention. Noise draws come from a seeded ``random.Random`` per camera.
@@ -26,6 +34,7 @@ from dataclasses import dataclass
 
 from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.messages import AircraftState, Detection, TargetState
+from autopilot_sim.navigation import NavigationPose
 
 __all__ = ["CameraConfig", "GimbalCamera", "geolocate", "rotation_body_to_ned"]
 
@@ -33,6 +42,9 @@ __all__ = ["CameraConfig", "GimbalCamera", "geolocate", "rotation_body_to_ned"]
 @dataclass(frozen=True, slots=True)
 class CameraConfig:
     """Noise of the camera's geolocation inputs (paper eq. 6, Table 1) and its seed.
+
+    The sigmas are used only when :meth:`GimbalCamera.measure` is not given the aircraft's
+    navigation pose (see the module docstring).
 
     Attributes:
         sigma_position_m: std of the aircraft's North and East position estimate [m].
@@ -108,11 +120,17 @@ class GimbalCamera:
         self._rng = random.Random(config.seed * 1_000_003 + 7919 * aircraft_index + 1)
 
     def measure(
-        self, aircraft: AircraftState, target: TargetState, time_s: float | None = None
+        self,
+        aircraft: AircraftState,
+        target: TargetState,
+        time_s: float | None = None,
+        pose: NavigationPose | None = None,
     ) -> Detection | None:
         """Geolocate ``target`` from ``aircraft`` (truth states); None if no ground intersection.
 
-        ``time_s`` defaults to the aircraft state's time.
+        ``time_s`` defaults to the aircraft state's time. ``pose`` is the aircraft's noisy
+        navigation pose of this instant (NED [m], Euler [rad]); None draws the pose noise from
+        :class:`CameraConfig` instead.
         """
         dn = target.north_m - aircraft.north_m
         de = target.east_m - aircraft.east_m
@@ -128,17 +146,18 @@ class GimbalCamera:
             r[0][1] * ln + r[1][1] * le + r[2][1] * ld,
             r[0][2] * ln + r[1][2] * le + r[2][2] * ld,
         )
-        c = self.config
-        g = self._rng.gauss
-        hit = geolocate(
-            aircraft.north_m + g(0.0, c.sigma_position_m),
-            aircraft.east_m + g(0.0, c.sigma_position_m),
-            aircraft.down_m + g(0.0, c.sigma_altitude_m),
-            aircraft.roll_rad + g(0.0, c.sigma_euler_rad),
-            aircraft.pitch_rad + g(0.0, c.sigma_euler_rad),
-            aircraft.yaw_rad + g(0.0, c.sigma_euler_rad),
-            los_b,
-        )
+        if pose is None:
+            c = self.config
+            g = self._rng.gauss
+            pose = NavigationPose(
+                aircraft.north_m + g(0.0, c.sigma_position_m),
+                aircraft.east_m + g(0.0, c.sigma_position_m),
+                aircraft.down_m + g(0.0, c.sigma_altitude_m),
+                aircraft.roll_rad + g(0.0, c.sigma_euler_rad),
+                aircraft.pitch_rad + g(0.0, c.sigma_euler_rad),
+                aircraft.yaw_rad + g(0.0, c.sigma_euler_rad),
+            )
+        hit = geolocate(*pose, los_b)
         if hit is None:
             return None
         n_hat, e_hat = hit

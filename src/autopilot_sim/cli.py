@@ -166,6 +166,20 @@ def build_parser() -> argparse.ArgumentParser:
         default="loiter",
         help="start in the warm-up LOITER (default) or already in GUIDED (ArduPlane)",
     )
+    g.add_argument(
+        "--nav-noise",
+        choices=["paper", "none"],
+        default="paper",
+        help="navigation-estimate error on the reported position/altitude/Euler angles, also used by "
+        "the camera (paper eq. 5-6, Table 1 sigmas; default) or none (telemetry = truth)",
+    )
+    g.add_argument(
+        "--nav-noise-tau-s",
+        type=float,
+        default=0.3,
+        metavar="S",
+        help="correlation time of the navigation error (first-order Gauss-Markov) [s]; 0 = white",
+    )
     g.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -229,6 +243,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         physics_rate_hz=args.physics_rate,
         loiter_radius_m=args.loiter_radius,
         initial_mode=args.initial_mode,
+        nav_noise=args.nav_noise,
+        nav_noise_tau_s=args.nav_noise_tau_s,
         altitudes_m=_floats(
             args.altitudes, len([p for p in args.altitudes.split(",") if p.strip()]), "--altitudes"
         ),

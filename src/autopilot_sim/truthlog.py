@@ -14,6 +14,7 @@ from typing import IO, Any
 
 from autopilot_sim.errors import TruthLogError
 from autopilot_sim.messages import AircraftState, Detection, TargetState
+from autopilot_sim.navigation import NavigationPose
 
 __all__ = ["TRUTH_LOG_VERSION", "TruthLog", "TruthLogError"]
 
@@ -58,25 +59,38 @@ class TruthLog:
         if now - self._last_flush >= _FLUSH_PERIOD_S:
             self.flush()
 
-    def aircraft(self, t_s: float, sysid: int, s: AircraftState, mode: str) -> None:
-        self._write(
-            {
-                "kind": "aircraft",
-                "t_s": _r(t_s, 3),
-                "sysid": sysid,
-                "north_m": _r(s.north_m),
-                "east_m": _r(s.east_m),
-                "down_m": _r(s.down_m),
-                "v_north_mps": _r(s.v_north_mps),
-                "v_east_mps": _r(s.v_east_mps),
-                "v_down_mps": _r(s.v_down_mps),
-                "roll_rad": _r(s.roll_rad, 6),
-                "pitch_rad": _r(s.pitch_rad, 6),
-                "yaw_rad": _r(s.yaw_rad, 6),
-                "airspeed_mps": _r(s.airspeed_mps),
-                "mode": mode,
-            }
-        )
+    def aircraft(
+        self, t_s: float, sysid: int, s: AircraftState, mode: str, nav: NavigationPose | None = None
+    ) -> None:
+        """An ``aircraft`` record: the true state and, if given, the pose its navigation reported.
+
+        ``nav`` adds ``nav_north_m``, ``nav_east_m``, ``nav_down_m``, ``nav_roll_rad``,
+        ``nav_pitch_rad``, ``nav_yaw_rad`` (what ATTITUDE / GLOBAL_POSITION_INT carried at ``t_s``).
+        """
+        record: dict[str, Any] = {
+            "kind": "aircraft",
+            "t_s": _r(t_s, 3),
+            "sysid": sysid,
+            "north_m": _r(s.north_m),
+            "east_m": _r(s.east_m),
+            "down_m": _r(s.down_m),
+            "v_north_mps": _r(s.v_north_mps),
+            "v_east_mps": _r(s.v_east_mps),
+            "v_down_mps": _r(s.v_down_mps),
+            "roll_rad": _r(s.roll_rad, 6),
+            "pitch_rad": _r(s.pitch_rad, 6),
+            "yaw_rad": _r(s.yaw_rad, 6),
+            "airspeed_mps": _r(s.airspeed_mps),
+            "mode": mode,
+        }
+        if nav is not None:
+            record["nav_north_m"] = _r(nav.north_m)
+            record["nav_east_m"] = _r(nav.east_m)
+            record["nav_down_m"] = _r(nav.down_m)
+            record["nav_roll_rad"] = _r(nav.roll_rad, 6)
+            record["nav_pitch_rad"] = _r(nav.pitch_rad, 6)
+            record["nav_yaw_rad"] = _r(nav.yaw_rad, 6)
+        self._write(record)
 
     def target(self, t_s: float, s: TargetState) -> None:
         self._write(

@@ -53,6 +53,7 @@ from autopilot_sim.mavlink.vehicle import (
 )
 from autopilot_sim.messages import AircraftState, LoopTargets, TargetState
 from autopilot_sim.modes import ModeLogic, ModeParams, Orbit, Profile
+from autopilot_sim.navigation import NavigationError, NavigationNoiseConfig, true_pose
 from autopilot_sim.target import (
     CasualDriverConfig,
     CasualDriverTarget,
@@ -92,6 +93,7 @@ __all__ = [
 _log = logging.getLogger("autopilot_sim.world")
 
 TargetKind = Literal["constant-velocity", "evasive", "replay", "casual"]
+NavNoiseKind = Literal["paper", "none"]
 _MAX_PEERS = 16
 _TRUTH_PERIOD_US = 100_000
 #: The mode logic / navigation (orbit guidance) runs at 50 Hz, like ArduPlane's attitude-target
@@ -199,6 +201,13 @@ class EmulatorConfig:
         initial_mode: ``loiter`` (the paper's warm-up: LOITER / Hold about the target's start) or
             ``guided`` (ArduPlane only: GUIDED from t = 0, its own loiter on that same circle, so a
             lockstep run is held by the GCS from the first tick).
+        nav_noise: ``paper`` (default, as in the paper's simulations): each aircraft's reported
+            position, altitude and Euler angles carry the eq. (5)-(6) navigation error with the
+            Table 1 sigmas (:mod:`autopilot_sim.navigation`), and its camera geolocates with that
+            same noisy pose; ``none``: telemetry is the truth and the camera draws the Table 1
+            pose noise itself, independently per frame (the emulator's behaviour before navigation
+            noise existed).
+        nav_noise_tau_s: correlation time of the navigation error [s] (0 = white).
     """
 
     n_aircraft: int = 2
@@ -223,6 +232,8 @@ class EmulatorConfig:
     airspeed_mps: float = 15.0
     roll_limit_deg: float = 35.0
     initial_mode: Literal["loiter", "guided"] = "loiter"
+    nav_noise: NavNoiseKind = "paper"
+    nav_noise_tau_s: float = 0.3
 
     def __post_init__(self) -> None:
         require_finite_fields(self)
@@ -262,6 +273,8 @@ class EmulatorConfig:
             self.initial_mode == "loiter" or self.profile is Profile.ARDUPILOT,
             "only the ArduPlane profile can start in GUIDED",
         )
+        require(self.nav_noise in ("paper", "none"), f"unknown navigation noise {self.nav_noise!r}")
+        require(0.0 <= self.nav_noise_tau_s <= 3600.0, "navigation noise tau must be in [0, 3600] s")
         if self.signing_passphrase is not None:
             require(len(self.signing_passphrase) > 0, "signing passphrase must not be empty")
         if self.target.sysid <= self.n_aircraft:
@@ -363,7 +376,18 @@ def _make_recorded_target(cfg: EmulatorConfig) -> TargetBehaviour:
 class _AircraftSlot:
     """Everything of one aircraft inside the world (private)."""
 
-    __slots__ = ("aircraft", "camera", "endpoint", "index", "modes", "state", "sysid", "targets", "wind")
+    __slots__ = (
+        "aircraft",
+        "camera",
+        "endpoint",
+        "index",
+        "modes",
+        "navigation",
+        "state",
+        "sysid",
+        "targets",
+        "wind",
+    )
 
     def __init__(
         self,
@@ -373,7 +397,9 @@ class _AircraftSlot:
         endpoint: AircraftEndpoint,
         camera: GimbalCamera,
         wind: Wind,
+        navigation: NavigationError | None,
     ) -> None:
+        self.navigation = navigation
         self.wind = wind
         self.index = index
         self.sysid = index + 1
@@ -411,6 +437,7 @@ class World:
             cruise_airspeed_mps=config.airspeed_mps,
         )
         cam_cfg = CameraConfig(seed=config.seed)
+        nav_cfg = NavigationNoiseConfig(correlation_time_s=config.nav_noise_tau_s, seed=config.seed)
         wind = config.wind.steady_ned_mps
         wind_cfg = replace(config.wind, seed=config.seed)
         cn, ce = self.target_state.north_m, self.target_state.east_m
@@ -437,6 +464,7 @@ class World:
                 modes.start_guided(orbit)
             params = ParameterTable(config.profile, i + 1, mode_params, config.camera_rate_hz)
             sysid = i + 1
+            navigation = NavigationError(nav_cfg, i) if config.nav_noise == "paper" else None
             endpoint = AircraftEndpoint(
                 sysid,
                 config.profile,
@@ -446,9 +474,12 @@ class World:
                 camera_interval_us=round(1e6 / config.camera_rate_hz),
                 reject_stale_setpoints=config.lockstep,
                 on_event=functools.partial(self._aircraft_event, sysid),
+                navigation=navigation,
             )
             self.slots.append(
-                _AircraftSlot(i, ac, modes, endpoint, GimbalCamera(cam_cfg, i), Wind(wind_cfg, stream=i))
+                _AircraftSlot(
+                    i, ac, modes, endpoint, GimbalCamera(cam_cfg, i), Wind(wind_cfg, stream=i), navigation
+                )
             )
         self.roll_time_constant_s = ROLL_TIME_CONSTANT_S
         self._target_hb_next_us = 0
@@ -478,6 +509,15 @@ class World:
                 "profile": c.profile.value,
                 "target_sysid": c.target.sysid,
                 "control_period_s": c.control_period_s,
+                "nav_noise": c.nav_noise,
+                "nav_noise_tau_s": c.nav_noise_tau_s,
+                "nav_sigmas": {
+                    "position_m": NavigationNoiseConfig().sigma_position_m,
+                    "altitude_m": NavigationNoiseConfig().sigma_altitude_m,
+                    "euler_deg": math.degrees(NavigationNoiseConfig().sigma_euler_rad),
+                }
+                if c.nav_noise == "paper"
+                else None,
             },
         )
 
@@ -569,7 +609,12 @@ class World:
         for s in self.slots:
             ep = s.endpoint
             cam_hb, det_due = ep.camera_due(now)
-            detection = s.camera.measure(s.state, target_state, t_s) if det_due else None
+            nav = s.navigation
+            detection = (
+                s.camera.measure(s.state, target_state, t_s, None if nav is None else nav.pose(s.state, now))
+                if det_due
+                else None
+            )
             msgs = ep.telemetry(now, s.state, force=(*force, ID_GLOBAL_POSITION_INT) if detection else force)
             # GLOBAL_POSITION_INT (and ATTITUDE) first, then the detection of the same instant.
             out.extend((s.index, comp, m) for comp, m in msgs)
@@ -581,7 +626,8 @@ class World:
                 if self.truth is not None:
                     self.truth.detection(t_s, s.sysid, detection)
             if truth is not None:
-                truth.aircraft(t_s, s.sysid, s.state, s.modes.mode_name)
+                nav_pose = true_pose(s.state) if nav is None else nav.pose(s.state, now)
+                truth.aircraft(t_s, s.sysid, s.state, s.modes.mode_name, nav_pose)
         if truth is not None:
             truth.target(t_s, target_state)
         if now >= self._target_hb_next_us:

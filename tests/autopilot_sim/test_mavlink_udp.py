@@ -67,7 +67,8 @@ async def test_guided_roll_command_over_udp_turns_the_aircraft_right() -> None:
     peer = MavPeer()
     port = await peer.open()
     try:
-        async with Emulator(ephemeral(kinematic(real_time_factor=10.0), port)):
+        # Exact telemetry: this checks the roll response itself, not the navigation noise.
+        async with Emulator(ephemeral(kinematic(real_time_factor=10.0, nav_noise="none"), port)):
             assert await peer.wait_for(lambda p: 1 in p.addresses and 2 in p.addresses)
             addr = peer.addresses[1]
             peer.send(

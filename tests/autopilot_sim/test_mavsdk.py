@@ -30,7 +30,8 @@ async def test_mavsdk_finds_both_autopilots_and_reads_position_and_attitude() ->
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     port = free_udp_port()
-    cfg = ephemeral(EmulatorConfig(airframe="kinematic", real_time_factor=1.0), port)
+    # Exact telemetry (nav_noise none): the checks below compare MAVSDK's values with the truth.
+    cfg = ephemeral(EmulatorConfig(airframe="kinematic", real_time_factor=1.0, nav_noise="none"), port)
     async with Emulator(cfg) as emu:
         conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(conf) as sdk:

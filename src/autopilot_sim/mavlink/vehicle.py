@@ -36,6 +36,7 @@ from autopilot_sim.mavlink.params import ParameterTable, decode_param_value, enc
 from autopilot_sim.mavlink.streams import StreamScheduler
 from autopilot_sim.messages import AircraftState, Detection
 from autopilot_sim.modes import AttitudeSetpoint, ModeLogic, PlaneMode, Profile, euler_from_quaternion
+from autopilot_sim.navigation import NavigationError, NavigationPose, true_pose
 from mavlink_io import MavlinkMessage, dialect
 
 __all__ = [
@@ -154,7 +155,8 @@ def _param_name(raw: object) -> str:
 
 
 def _cdeg_0_36000(angle_rad: float) -> int:
-    return round(math.degrees(angle_rad) * 100.0) % 36000
+    """Heading in centidegrees 0..35999 (NaN -> 0)."""
+    return round(math.degrees(angle_rad) * 100.0) % 36000 if angle_rad == angle_rad else 0
 
 
 class AircraftEndpoint:
@@ -170,6 +172,9 @@ class AircraftEndpoint:
         reject_stale_setpoints: drop SET_ATTITUDE_TARGET whose time_boot_ms is older than the latest
             one taken (lockstep determinism; off in free run, as ArduPlane has no such check).
         on_event: called with a short text for mode changes and similar events (truth/run logs).
+        navigation: the aircraft's navigation error (paper eq. 5); telemetry then reports the noisy
+            position, altitude and Euler angles of :meth:`NavigationError.pose` (velocities, rates
+            and airspeed stay exact). None reports the truth.
     """
 
     def __init__(
@@ -183,6 +188,7 @@ class AircraftEndpoint:
         camera_interval_us: int | None = 200_000,
         reject_stale_setpoints: bool = False,
         on_event: Callable[[str], None] | None = None,
+        navigation: NavigationError | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError("sysid must be in 1..255")
@@ -202,6 +208,7 @@ class AircraftEndpoint:
         self.last_gcs_heartbeat_us: int | None = None
         self._on_event = on_event
         self._rl = RateLimitedLog(_log)
+        self.navigation = navigation
 
     # -- helpers ---------------------------------------------------------------------------------
     def _event(self, text: str) -> None:
@@ -586,66 +593,33 @@ class AircraftEndpoint:
             return self.build(msg_id, now_us, state)
         return None
 
+    def reported_pose(self, state: AircraftState, now_us: int) -> NavigationPose:
+        """The pose this aircraft reports at ``now_us``: truth plus its navigation error, if any."""
+        nav = self.navigation
+        return true_pose(state) if nav is None else nav.pose(state, now_us)
+
     def telemetry(self, now_us: int, state: AircraftState, *, force: tuple[int, ...] = ()) -> list[Outgoing]:
         """Autopilot messages due at ``now_us`` plus the ``force``d ids (each at most once)."""
         ids = self.streams.due(now_us)
         for f in force:
             if f not in ids:
                 ids.append(f)
-        return [(AUTOPILOT_COMPONENT, self.build(i, now_us, state)) for i in ids]
+        if not ids:
+            return []
+        pose = self.reported_pose(state, now_us)
+        return [(AUTOPILOT_COMPONENT, self.build(i, now_us, state, pose)) for i in ids]
 
-    def build(self, msg_id: int, now_us: int, state: AircraftState) -> MavlinkMessage:
-        """One telemetry message of ``state`` stamped with the world clock ``now_us``."""
+    def build(
+        self, msg_id: int, now_us: int, state: AircraftState, pose: NavigationPose | None = None
+    ) -> MavlinkMessage:
+        """One telemetry message of ``state`` stamped with the world clock ``now_us``.
+
+        Position, altitude, Euler angles and yaw-derived headings come from ``pose`` (default:
+        :meth:`reported_pose`); velocities, body rates, airspeed and throttle from ``state``.
+        """
         t_ms = (now_us // 1000) & 0xFFFFFFFF
         if msg_id == ID_HEARTBEAT:
             return self.heartbeat()
-        if msg_id == ID_ATTITUDE:
-            return _M.MAVLink_attitude_message(
-                t_ms,
-                state.roll_rad,
-                state.pitch_rad,
-                state.yaw_rad,
-                state.p_radps,
-                state.q_radps,
-                state.r_radps,
-            )
-        if msg_id == ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = self.geodetic.to_geodetic(state.north_m, state.east_m, state.down_m)
-            return _M.MAVLink_global_position_int_message(
-                t_ms,
-                round(lat * 1e7),
-                round(lon * 1e7),
-                round(alt * 1000.0),
-                round(-state.down_m * 1000.0),
-                _int16(state.v_north_mps * 100.0),
-                _int16(state.v_east_mps * 100.0),
-                _int16(state.v_down_mps * 100.0),
-                _cdeg_0_36000(state.yaw_rad),
-            )
-        if msg_id == ID_GPS_RAW_INT:
-            lat, lon, alt = self.geodetic.to_geodetic(state.north_m, state.east_m, state.down_m)
-            return _M.MAVLink_gps_raw_int_message(
-                now_us,
-                _M.GPS_FIX_TYPE_3D_FIX,
-                round(lat * 1e7),
-                round(lon * 1e7),
-                round(alt * 1000.0),
-                121,
-                200,
-                min(round(state.groundspeed_mps * 100.0), 65534),
-                _cdeg_0_36000(state.course_rad),
-                12,
-            )
-        if msg_id == ID_VFR_HUD:
-            alt_amsl = self.geodetic.origin.alt_m - state.down_m
-            return _M.MAVLink_vfr_hud_message(
-                state.airspeed_mps,
-                state.groundspeed_mps,
-                round(math.degrees(state.yaw_rad)) % 360,
-                max(0, min(100, round(state.throttle * 100.0))),
-                alt_amsl,
-                -state.v_down_mps,
-            )
         if msg_id == ID_SYS_STATUS:
             return _M.MAVLink_sys_status_message(
                 _SENSORS, _SENSORS, _SENSORS, 150, 12600, 800, 90, 0, 0, 0, 0, 0, 0
@@ -653,6 +627,54 @@ class AircraftEndpoint:
         if msg_id == ID_EXTENDED_SYS_STATE:
             return _M.MAVLink_extended_sys_state_message(
                 _M.MAV_VTOL_STATE_UNDEFINED, _M.MAV_LANDED_STATE_IN_AIR
+            )
+        if pose is None:
+            pose = self.reported_pose(state, now_us)
+        if msg_id == ID_ATTITUDE:
+            return _M.MAVLink_attitude_message(
+                t_ms,
+                pose.roll_rad,
+                pose.pitch_rad,
+                pose.yaw_rad,
+                state.p_radps,
+                state.q_radps,
+                state.r_radps,
+            )
+        if msg_id == ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.geodetic.to_geodetic(pose.north_m, pose.east_m, pose.down_m)
+            return _M.MAVLink_global_position_int_message(
+                t_ms,
+                _int32(lat * 1e7),
+                _int32(lon * 1e7),
+                _int32(alt * 1000.0),
+                _int32(-pose.down_m * 1000.0),
+                _int16(state.v_north_mps * 100.0),
+                _int16(state.v_east_mps * 100.0),
+                _int16(state.v_down_mps * 100.0),
+                _cdeg_0_36000(pose.yaw_rad),
+            )
+        if msg_id == ID_GPS_RAW_INT:
+            lat, lon, alt = self.geodetic.to_geodetic(pose.north_m, pose.east_m, pose.down_m)
+            return _M.MAVLink_gps_raw_int_message(
+                now_us,
+                _M.GPS_FIX_TYPE_3D_FIX,
+                _int32(lat * 1e7),
+                _int32(lon * 1e7),
+                _int32(alt * 1000.0),
+                121,
+                200,
+                _uint16_speed(state.groundspeed_mps * 100.0),
+                _cdeg_0_36000(state.course_rad),
+                12,
+            )
+        if msg_id == ID_VFR_HUD:
+            return _M.MAVLink_vfr_hud_message(
+                state.airspeed_mps,
+                state.groundspeed_mps,
+                round(math.degrees(pose.yaw_rad)) % 360,
+                max(0, min(100, round(state.throttle * 100.0))),
+                self.geodetic.origin.alt_m - pose.down_m,
+                -state.v_down_mps,
             )
         raise KeyError(msg_id)
 
@@ -690,4 +712,15 @@ class AircraftEndpoint:
 
 
 def _int16(x: float) -> int:
-    return max(-32768, min(32767, round(x)))
+    """Nearest int16 (saturated; NaN -> 0): MAVLink velocity fields [cm/s]."""
+    return max(-32768, min(32767, round(x))) if x == x else 0
+
+
+def _int32(x: float) -> int:
+    """Nearest int32 (saturated; NaN -> 0): lat/lon [degE7] and altitude [mm] fields."""
+    return max(-2147483648, min(2147483647, round(x))) if x == x else 0
+
+
+def _uint16_speed(x: float) -> int:
+    """Nearest uint16 below UINT16_MAX (= unknown; NaN -> 0): GPS_RAW_INT ground speed [cm/s]."""
+    return max(0, min(65534, round(x))) if x == x else 0
