@@ -337,9 +337,10 @@ class Aircraft:
         self.config = config
         self._h_max = 1.0 / config.physics_rate_hz
         self._time_s = 0.0
-        self._wind_adopted = False
         self._core: _Core = self._build(config, None)
-        self._state = self._core.state(0.0)
+        self._wind_ned_mps: tuple[float, float, float] | None = None
+        # Built on demand (the world reads it at 50 Hz, not at every physics step).
+        self._state: AircraftState | None = self._core.state(0.0)
 
     @staticmethod
     def _build(config: AircraftConfig, turn: tuple[float, bool] | None) -> _Core:
@@ -355,7 +356,10 @@ class Aircraft:
     @property
     def state(self) -> AircraftState:
         """Truth state after the last step."""
-        return self._state
+        st = self._state
+        if st is None:
+            st = self._state = self._core.state(self._time_s)
+        return st
 
     @property
     def time_s(self) -> float:
@@ -373,17 +377,25 @@ class Aircraft:
         """Advance physics + autopilot by ``dt_s`` [s] tracking ``targets`` in the wind [m/s, NED].
 
         The airspeed command is clamped to [min_airspeed_mps, max_airspeed_mps] and every roll
-        command to +-roll_limit_rad.
+        command to +-roll_limit_rad. Returns the new truth state.
         """
+        self.advance(dt_s, targets, wind_ned_mps)
+        return self.state
+
+    def advance(
+        self, dt_s: float, targets: LoopTargets, wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> None:
+        """:meth:`step` without building the state (it is built when :attr:`state` is next read)."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
-        wn, we, wd = wind_ned_mps
         core = self._core
-        if not self._wind_adopted:
-            core.adopt_wind(wn, we, wd)
-            self._wind_adopted = True
-        elif core.wind() != (wn, we, wd):
-            core.set_wind(wn, we, wd)
+        if wind_ned_mps is not self._wind_ned_mps:
+            wn, we, wd = wind_ned_mps
+            if self._wind_ned_mps is None:
+                core.adopt_wind(wn, we, wd)
+            elif core.wind() != (wn, we, wd):
+                core.set_wind(wn, we, wd)
+            self._wind_ned_mps = wind_ned_mps
         cfg = self.config
         va_c = targets.airspeed_mps
         if not cfg.min_airspeed_mps <= va_c <= cfg.max_airspeed_mps:
@@ -391,12 +403,11 @@ class Aircraft:
             targets = dataclasses.replace(targets, airspeed_mps=va_c)
         n = max(1, math.ceil(dt_s / self._h_max - 1e-9))
         h = dt_s / n
-        lim = self.config.roll_limit_rad
+        lim = cfg.roll_limit_rad
         for _ in range(n):
             core.substep(h, targets, lim)
         self._time_s += dt_s
-        self._state = core.state(self._time_s)
-        return self._state
+        self._state = None
 
     def start_circling(
         self,
@@ -417,7 +428,8 @@ class Aircraft:
         if radius_m <= 0.0:
             raise ValueError(f"radius_m must be positive, got {radius_m}")
         cn, ce = center_ne_m
-        dn, de = self._state.north_m - cn, self._state.east_m - ce
+        here = self.state
+        dn, de = here.north_m - cn, here.east_m - ce
         bearing = math.atan2(de, dn) if math.hypot(dn, de) > 1e-6 else 0.0
         lam = 1.0 if clockwise else -1.0
         yaw = wrap_pi(bearing + lam * 0.5 * math.pi)
@@ -439,9 +451,9 @@ class Aircraft:
         )
         self._core = self._build(placed, (radius_m, clockwise))
         self._core.adopt_wind(*wind_ned_mps)
-        self._wind_adopted = True
-        self._state = self._core.state(self._time_s)
-        return self._state
+        self._wind_ned_mps = wind_ned_mps
+        self._state = None
+        return self.state
 
 
 @dataclass(frozen=True, slots=True)

@@ -307,6 +307,11 @@ class ModeLogic:
         return self._px4_mode is Px4Mode.OFFBOARD
 
     @property
+    def has_timed_transitions(self) -> bool:
+        """Whether :meth:`update` can change anything now (PX4 OFFBOARD's setpoint-loss failsafe)."""
+        return self.profile is Profile.PX4 and self._px4_mode is Px4Mode.OFFBOARD
+
+    @property
     def orbit(self) -> Orbit:
         """The circle the aircraft's own navigation flies (when no axis is forced)."""
         return self._orbit

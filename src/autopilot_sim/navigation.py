@@ -95,8 +95,9 @@ class NavigationError:
         require(aircraft_index >= 0, "aircraft_index must be >= 0")
         self.config = config
         self.aircraft_index = aircraft_index
-        # A stream distinct from the cameras' and the gusts' for the same seed.
-        self._rng = random.Random(config.seed * 2_000_029 + 104_729 * aircraft_index + 17)
+        # A stream distinct from the cameras' and the gusts' (integer-seeded) for the same seed; a str
+        # seed is hashed with SHA-512, so it is reproducible across runs and platforms.
+        self._rng = random.Random(f"autopilot_sim.navigation/{config.seed}/{aircraft_index}")
         g = self._rng.gauss
         self._e = [s * g(0.0, 1.0) for s in config.sigmas]  # stationary start
         self._t_us = 0

@@ -77,6 +77,11 @@ class Wind:
         self._w = [0.0, 0.0]
         self.last_gust_body_mps = (0.0, 0.0, 0.0)
 
+    @property
+    def gusty(self) -> bool:
+        """Whether :meth:`step` adds Dryden gusts (else it returns ``config.steady_ned_mps``)."""
+        return self.config.gusts
+
     @staticmethod
     def _second_order(
         x: list[float],

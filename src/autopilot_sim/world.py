@@ -383,7 +383,6 @@ class _AircraftSlot:
         "index",
         "modes",
         "navigation",
-        "state",
         "sysid",
         "targets",
         "wind",
@@ -407,8 +406,12 @@ class _AircraftSlot:
         self.modes = modes
         self.endpoint = endpoint
         self.camera = camera
-        self.state: AircraftState = aircraft.state
         self.targets: LoopTargets | None = None
+
+    @property
+    def state(self) -> AircraftState:
+        """The aircraft's truth state at the world clock (built on demand)."""
+        return self.aircraft.state
 
 
 #: (link index, source component, message). Links 0..n-1 are the aircraft, link n the target.
@@ -565,15 +568,22 @@ class World:
         if nav:
             self._next_nav_us = (self.time_us // _NAV_PERIOD_US + 1) * _NAV_PERIOD_US
         for s in self.slots:
-            event = s.modes.update(s.state, now_s)
-            if event is not None:
-                s.endpoint._event(event)
-                s.targets = None
+            ac = s.aircraft
+            modes = s.modes
+            if modes.has_timed_transitions:
+                event = modes.update(ac.state, now_s)
+                if event is not None:
+                    s.endpoint._event(event)
+                    s.targets = None
             targets = s.targets
             if nav or targets is None:
-                targets = s.targets = s.modes.loop_targets(s.state, now_s)
-            st = s.state
-            s.state = s.aircraft.step(dt, targets, s.wind.step(dt, st.airspeed_mps, st.yaw_rad))
+                targets = s.targets = modes.loop_targets(ac.state, now_s)
+            wind = s.wind
+            if wind.gusty:
+                st = ac.state
+                ac.advance(dt, targets, wind.step(dt, st.airspeed_mps, st.yaw_rad))
+            else:
+                ac.advance(dt, targets, wind.config.steady_ned_mps)
         self.time_us += self._step_us
         if self._target_lazy:
             self._target_pending_us += self._step_us

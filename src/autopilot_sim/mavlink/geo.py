@@ -88,7 +88,12 @@ class LocalGeodetic:
             return float(lat), float(lon), float(alt)
         f = _features(north_m, east_m, down_m)
         cl, cn, ca = self._coef
-        lat = o.lat_deg + sum(a * b for a, b in zip(cl, f, strict=True))
-        lon = o.lon_deg + sum(a * b for a, b in zip(cn, f, strict=True))
-        alt = o.alt_m + sum(a * b for a, b in zip(ca, f, strict=True))
-        return lat, lon, alt
+        return o.lat_deg + _dot10(cl, f), o.lon_deg + _dot10(cn, f), o.alt_m + _dot10(ca, f)
+
+
+def _dot10(c: tuple[float, ...], f: tuple[float, ...]) -> float:
+    """c . f for the 10 quadratic features, written out (it runs for every position message)."""
+    return (
+        c[0] * f[0] + c[1] * f[1] + c[2] * f[2] + c[3] * f[3] + c[4] * f[4]
+        + c[5] * f[5] + c[6] * f[6] + c[7] * f[7] + c[8] * f[8] + c[9] * f[9]
+    )  # fmt: skip
