@@ -425,6 +425,7 @@ class World:
         self.config = config
         self.time_us = 0
         self._step_us = config.step_us
+        self._control_period_us = config.control_period_us
         self._dt_s = config.step_us * 1e-6
         self.geodetic = LocalGeodetic(config.origin)
         self.events: list[tuple[float, str]] = []
@@ -550,11 +551,11 @@ class World:
 
     def is_tick(self) -> bool:
         """Whether the clock stands on a control tick."""
-        return self.time_us % self.config.control_period_us == 0
+        return self.time_us % self._control_period_us == 0
 
     @property
     def tick_index(self) -> int:
-        return self.time_us // self.config.control_period_us
+        return self.time_us // self._control_period_us
 
     def initial_output(self) -> list[WorldOutput]:
         """Messages of instant 0 (call once before the first step)."""
