@@ -112,7 +112,9 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
     return RunOptions(
         warmup_s=args.warmup_s, steady_s=args.steady_s, airframe=args.airframe, planner=planner,
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
-        case_timeout_s=args.case_timeout, jobs=jobs, real_time_factor=args.rtf,
+        case_timeout_s=args.case_timeout, jobs=jobs,
+        # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
+        real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
 
 

@@ -25,6 +25,9 @@ def warm_planner_cache(daemon_config: Path) -> float:
     from gcs.tracker import TrackerCore
 
     start = time.monotonic()
-    config = load_config(str(daemon_config), {})
-    make_planner(TrackerCore(config).full_team_spec())
+    core = TrackerCore(load_config(str(daemon_config), {}))
+    # every team the daemon prebuilds (full team and the smaller ones a loss can leave)
+    specs = core.prebuild_specs() if hasattr(core, "prebuild_specs") else [core.full_team_spec()]
+    for spec in specs:
+        make_planner(spec)
     return time.monotonic() - start

@@ -105,16 +105,21 @@ class ManagedProcess:
             )
 
     def _signal_group(self, sig: signal.Signals) -> None:
-        if self._process.returncode is not None:
-            return
-        # our child leads its own process group (start_new_session): signal the group it leads
+        # our child leads its own process group (start_new_session): signal the group it leads, so
+        # workers it forked go too (the leader may be gone while they are not)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self._process.pid, sig)
 
-    async def stop(self, grace_s: float = 10.0) -> int | None:
-        """SIGINT, wait up to ``grace_s``, then SIGKILL the group; returns the exit status."""
+    def _signal_leader(self, sig: signal.Signals) -> None:
         if self._process.returncode is None:
-            self._signal_group(signal.SIGINT)
+            with contextlib.suppress(ProcessLookupError):
+                self._process.send_signal(sig)
+
+    async def stop(self, grace_s: float = 10.0) -> int | None:
+        """SIGINT to the child (it shuts down its own workers), wait up to ``grace_s``, then SIGKILL
+        whatever is left of its process group; returns the exit status."""
+        if self._process.returncode is None:
+            self._signal_leader(signal.SIGINT)
             try:
                 await asyncio.wait_for(self._process.wait(), grace_s)
             except TimeoutError:

@@ -181,7 +181,7 @@ async def run_case(
     async with running(daemon_spec) as daemon:
         ready_timeout = min(daemon_ready_timeout_s, options.case_timeout_s)
         await wait_until_bound(port, ready_timeout, lambda: daemon.check_exit(True))
-        if options.wait_planner_ready_s > 0 and options.planner == "minmax":
+        if options.wait_planner_ready_s > 0:
             # the daemon compiles its planner at start-up; an emulator started before that would fly
             # through the warm-up unanswered (aircraft not yet GUIDED do not hold the lockstep clock)
             await wait_for_marker(
@@ -227,7 +227,7 @@ async def run_case(
 
 
 #: What the daemon prints on stderr (INFO) once its planner is built (gcs.daemon prebuild).
-PLANNER_READY_MARKERS = ("planner ready", "planner built", "planner prebuilt")
+PLANNER_READY_MARKERS = ("planners built", "planner built", "planner ready", "planners ready")
 
 
 def _file_contains(path: Path, markers: tuple[str, ...]) -> bool:

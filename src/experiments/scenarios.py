@@ -126,7 +126,7 @@ class RunOptions:
     target_speed_mps: float = 7.5
     lockstep: bool = True
     real_time_factor: float | None = 5.0
-    wait_planner_ready_s: float = 8.0
+    wait_planner_ready_s: float = 240.0
     n_aircraft: int = 2
     altitudes_m: tuple[float, ...] = (40.0, 45.0)
     case_timeout_s: float = 900.0
