@@ -433,21 +433,12 @@ class Aircraft:
         bearing = math.atan2(de, dn) if math.hypot(dn, de) > 1e-6 else 0.0
         lam = 1.0 if clockwise else -1.0
         yaw = wrap_pi(bearing + lam * 0.5 * math.pi)
-        cfg = self.config
-        placed = AircraftConfig(
-            airframe=cfg.airframe,
+        placed = dataclasses.replace(
+            self.config,
             north_m=cn + radius_m * math.cos(bearing),
             east_m=ce + radius_m * math.sin(bearing),
             altitude_m=altitude_m,
             yaw_rad=yaw,
-            airspeed_mps=cfg.airspeed_mps,
-            roll_limit_rad=cfg.roll_limit_rad,
-            physics_rate_hz=cfg.physics_rate_hz,
-            roll_time_constant_s=cfg.roll_time_constant_s,
-            airframe_params=cfg.airframe_params,
-            gains=cfg.gains,
-            min_airspeed_mps=cfg.min_airspeed_mps,
-            max_airspeed_mps=cfg.max_airspeed_mps,
         )
         self._core = self._build(placed, (radius_m, clockwise))
         self._core.adopt_wind(*wind_ned_mps)

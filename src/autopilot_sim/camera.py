@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.messages import AircraftState, Detection, TargetState
-from autopilot_sim.navigation import NavigationPose
+from autopilot_sim.navigation import SIGMA_ALTITUDE_M, SIGMA_EULER_RAD, SIGMA_POSITION_M, NavigationPose
 
 __all__ = ["CameraConfig", "GimbalCamera", "geolocate", "rotation_body_to_ned"]
 
@@ -54,9 +54,9 @@ class CameraConfig:
         max_range_m: detections beyond this true 3-D range are not produced [m].
     """
 
-    sigma_position_m: float = 2.5
-    sigma_altitude_m: float = 4.0
-    sigma_euler_rad: float = math.radians(3.0)
+    sigma_position_m: float = SIGMA_POSITION_M
+    sigma_altitude_m: float = SIGMA_ALTITUDE_M
+    sigma_euler_rad: float = SIGMA_EULER_RAD
     seed: int = 0
     max_range_m: float = 1.0e4
 

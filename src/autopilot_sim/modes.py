@@ -45,6 +45,8 @@ import math
 from dataclasses import dataclass, replace
 
 from autopilot_sim._validate import require, require_finite_fields
+from autopilot_sim.airframe.six_dof import euler_from_quaternion as euler_from_unit_quaternion
+from autopilot_sim.airframe.six_dof import quaternion_from_euler
 from autopilot_sim.autopilot.guidance import orbit_loop_targets
 from autopilot_sim.messages import AircraftState, LoopTargets
 
@@ -142,23 +144,8 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
 _ARDUPILOT_FLOWN = frozenset({PlaneMode.CIRCLE, PlaneMode.RTL, PlaneMode.LOITER, PlaneMode.GUIDED})
 
 
-def quaternion_from_euler(
-    roll_rad: float, pitch_rad: float, yaw_rad: float
-) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of the 3-2-1 (yaw, pitch, roll) rotation, MAVLink/aerospace convention."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
 def euler_from_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float] | None:
-    """3-2-1 Euler angles (roll, pitch, yaw) [rad] of a (w, x, y, z) quaternion.
+    """3-2-1 Euler angles (roll, pitch, yaw) [rad] of a (w, x, y, z) quaternion from the wire.
 
     The quaternion is normalised first; None when it is not finite or (nearly) zero.
     """
@@ -166,12 +153,7 @@ def euler_from_quaternion(q: tuple[float, float, float, float]) -> tuple[float, 
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-6:
         return None
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    pitch = math.asin(s)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    return euler_from_unit_quaternion(w / n, x / n, y / n, z / n)
 
 
 @dataclass(frozen=True, slots=True)
@@ -512,10 +494,6 @@ class ModeLogic:
         if throttle is not None:
             base = replace(base, throttle=throttle)
         return base
-
-    def forced_roll_active(self, now_s: float) -> bool:
-        """Whether a GUIDED forced roll is in force at ``now_s``."""
-        return self._plane_mode is PlaneMode.GUIDED and self._fresh(self._forced_roll_t, now_s)
 
 
 def _clamp(value: float, limit: float) -> float:

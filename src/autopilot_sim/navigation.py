@@ -36,7 +36,22 @@ from typing import NamedTuple
 from autopilot_sim._validate import require, require_finite_fields
 from autopilot_sim.messages import AircraftState
 
-__all__ = ["NavigationError", "NavigationNoiseConfig", "NavigationPose", "true_pose"]
+__all__ = [
+    "SIGMA_ALTITUDE_M",
+    "SIGMA_EULER_RAD",
+    "SIGMA_POSITION_M",
+    "NavigationError",
+    "NavigationNoiseConfig",
+    "NavigationPose",
+    "true_pose",
+]
+
+#: Paper Table 1: std of the aircraft's North/East position estimate, sigma_p [m].
+SIGMA_POSITION_M = 2.5
+#: Paper Table 1: std of the aircraft's altitude estimate, sigma_a [m].
+SIGMA_ALTITUDE_M = 4.0
+#: Paper Table 1: std of each of the aircraft's Euler-angle estimates, sigma_theta (3 deg) [rad].
+SIGMA_EULER_RAD = math.radians(3.0)
 
 
 class NavigationPose(NamedTuple):
@@ -66,9 +81,9 @@ class NavigationNoiseConfig:
         seed: base seed; each aircraft draws from its own stream derived from (seed, aircraft_index).
     """
 
-    sigma_position_m: float = 2.5
-    sigma_altitude_m: float = 4.0
-    sigma_euler_rad: float = math.radians(3.0)
+    sigma_position_m: float = SIGMA_POSITION_M
+    sigma_altitude_m: float = SIGMA_ALTITUDE_M
+    sigma_euler_rad: float = SIGMA_EULER_RAD
     correlation_time_s: float = 0.3
     seed: int = 0
 

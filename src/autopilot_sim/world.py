@@ -53,7 +53,14 @@ from autopilot_sim.mavlink.vehicle import (
 )
 from autopilot_sim.messages import AircraftState, LoopTargets, TargetState
 from autopilot_sim.modes import ModeLogic, ModeParams, Orbit, Profile
-from autopilot_sim.navigation import NavigationError, NavigationNoiseConfig, true_pose
+from autopilot_sim.navigation import (
+    SIGMA_ALTITUDE_M,
+    SIGMA_EULER_RAD,
+    SIGMA_POSITION_M,
+    NavigationError,
+    NavigationNoiseConfig,
+    true_pose,
+)
 from autopilot_sim.target import (
     CasualDriverConfig,
     CasualDriverTarget,
@@ -516,9 +523,9 @@ class World:
                 "nav_noise": c.nav_noise,
                 "nav_noise_tau_s": c.nav_noise_tau_s,
                 "nav_sigmas": {
-                    "position_m": NavigationNoiseConfig().sigma_position_m,
-                    "altitude_m": NavigationNoiseConfig().sigma_altitude_m,
-                    "euler_deg": math.degrees(NavigationNoiseConfig().sigma_euler_rad),
+                    "position_m": SIGMA_POSITION_M,
+                    "altitude_m": SIGMA_ALTITUDE_M,
+                    "euler_deg": math.degrees(SIGMA_EULER_RAD),
                 }
                 if c.nav_noise == "paper"
                 else None,

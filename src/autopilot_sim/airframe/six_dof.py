@@ -39,7 +39,10 @@ __all__ = ["SixDofAirframe", "TrimPoint", "euler_from_quaternion", "quaternion_f
 def quaternion_from_euler(
     roll_rad: float, pitch_rad: float, yaw_rad: float
 ) -> tuple[float, float, float, float]:
-    """(e0, e1, e2, e3) of the 3-2-1 Euler angles (B&M eq. B.5)."""
+    """(e0, e1, e2, e3) = (w, x, y, z) of the 3-2-1 Euler angles [rad] (B&M eq. B.5).
+
+    Body->NED, the MAVLink/aerospace convention, so this is also SET_ATTITUDE_TARGET's ``q``.
+    """
     cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
     cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
