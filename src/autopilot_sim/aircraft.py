@@ -192,8 +192,10 @@ class _KinematicCore:
             north_m=af.north_m,
             east_m=af.east_m,
             down_m=-af.altitude_m,
-            v_north_mps=va * ct * math.cos(psi) + af.wind_n,
-            v_east_mps=va * ct * math.sin(psi) + af.wind_e,
+            # The kinematic model's Va is its horizontal air speed (eq. 2): report the velocity the
+            # position actually integrates, so truth velocity = d(truth position)/dt.
+            v_north_mps=va * math.cos(psi) + af.wind_n,
+            v_east_mps=va * math.sin(psi) + af.wind_e,
             v_down_mps=-climb + af.wind_d,
             u_mps=va,
             v_mps=0.0,

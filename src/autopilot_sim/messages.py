@@ -9,6 +9,7 @@ simulation time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 __all__ = [
@@ -64,14 +65,11 @@ class AircraftState:
     @property
     def course_rad(self) -> float:
         """Course over ground, from North clockwise [rad]."""
-        import math
-
         return math.atan2(self.v_east_mps, self.v_north_mps)
 
     @property
     def groundspeed_mps(self) -> float:
-        import math
-
+        """Horizontal ground speed [m/s]."""
         return math.hypot(self.v_north_mps, self.v_east_mps)
 
 
