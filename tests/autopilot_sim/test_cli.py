@@ -180,6 +180,15 @@ def test_subprocess_run_to_duration_writes_the_truth_log(tmp_path: Path) -> None
     assert rec[0]["kind"] == "meta"
     assert rec[0]["target_behaviour"] == "casual"
     assert max(float(r["t_s"]) for r in rec[1:]) == pytest.approx(20.0)  # type: ignore[arg-type]
+    # Navigation noise is on by default: aircraft records carry the reported pose next to the truth.
+    assert rec[0]["nav_noise"] == "paper"
+    aircraft = [r for r in rec if r["kind"] == "aircraft"]
+    assert aircraft
+    for r in aircraft:
+        for axis in ("north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "yaw_rad"):
+            assert isinstance(r[f"nav_{axis}"], float)
+            assert isinstance(r[axis], float)
+    assert any(r["nav_north_m"] != r["north_m"] for r in aircraft)
 
 
 def test_bind_failure_exits_1(tmp_path: Path) -> None:
