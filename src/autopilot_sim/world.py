@@ -15,6 +15,12 @@ Two layers, as everywhere in this project:
   The clock runs free at a requested real-time factor ("as fast as possible" when None) or in
   lockstep (docs/INTERFACES.md section 2).
 
+Navigation noise (``EmulatorConfig.nav_noise``, default ``paper``): each aircraft reports truth plus
+its navigation error (paper eq. 5-6, :mod:`autopilot_sim.navigation`) in ATTITUDE, GLOBAL_POSITION_INT,
+GPS_RAW_INT and VFR_HUD, and its camera geolocates with that same pose of the same instant; the
+autopilot's loops and the truth log's true fields use the truth (the log adds the reported pose as
+``nav_*`` fields).
+
 Lockstep: control ticks are at multiples of ``control_period_s``. Arriving at tick k the world has
 already sent the telemetry and detections of that instant; it then holds until every aircraft in
 GUIDED/OFFBOARD has taken a SET_ATTITUDE_TARGET with time_boot_ms >= k Ts 1000 and, if the target is
@@ -496,8 +502,10 @@ class World:
         self._target_hb_next_us = 0
         self._next_nav_us = 0
         # Constant-velocity and evasive targets move exactly for a held acceleration whatever the
-        # step, so they are advanced lazily (when observed, on input, at least every 100 ms);
-        # replay and casual drivers run their own feedback at the physics rate.
+        # step (while Table 1's speed bound is not active; at the bound its projection acts once per
+        # lazy step, <= 100 ms, instead of per physics step), so they are advanced lazily (when
+        # observed, on input, at least every 100 ms); replay and casual drivers run their own
+        # feedback at the physics rate.
         self._target_lazy = config.target.behaviour in ("constant-velocity", "evasive")
         self._target_pending_us = 0
         self.detections_sent = 0
