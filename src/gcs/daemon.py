@@ -22,7 +22,7 @@ from typing import Any
 from gcs.config import GcsConfig
 from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
-from gcs.link import MavlinkLink, signing_config_from
+from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
@@ -374,12 +374,10 @@ class Daemon:
         if self.core.frame is None:
             return
         timeout = self.config.link.link_timeout_s
-        times = [
-            t
-            for t in (telemetry_time_ms(v) for v in self.vehicles.values() if v.connected(now, timeout))
-            if t is not None
-        ]
-        k = self.clock.update(times, now)
+        live = [v for v in self.vehicles.values() if v.connected(now, timeout)]
+        times = [t for t in (telemetry_time_ms(v) for v in live) if t is not None]
+        latest = [t for t in (v.time_boot_ms for v in live) if t is not None]
+        k = self.clock.update(times, now, latest)
         if k is None:
             pending = self.clock.pending_since_s
             if pending is not None and self._clock_timer is None and not self._stop.is_set():
@@ -413,11 +411,38 @@ class Daemon:
                     self._send_setpoint(s, cmd[0], cmd[1])
 
     async def _request_streams(self, sysid: int) -> None:
+        """SET_MESSAGE_INTERVAL for each message we use, then HOME_POSITION until it arrives.
+
+        Each request stands alone (a lost ACK for one must not cancel the others) and the HOME request
+        is repeated (bounded) because the origin, and so every tick, waits for it."""
         assert self.link is not None
         lc = self.config.link
-        await self.link.request_streams(
-            sysid, lc.telemetry_rate_hz, timeout_s=lc.command_timeout_s, retries=lc.command_retries
-        )
+        interval_us = 1e6 / lc.telemetry_rate_hz
+        for msg_id in STREAMED_MESSAGE_IDS:
+            try:
+                await self.link.command_long(
+                    sysid,
+                    dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (msg_id, interval_us),
+                    timeout_s=lc.command_timeout_s,
+                    retries=lc.command_retries,
+                )
+            except CommandError as exc:
+                log.warning("system %d: stream request failed: %s", sysid, exc)
+        for _ in range(30):
+            if self.vehicles[sysid].home is not None or self.core.frame is not None:
+                return
+            try:
+                await self.link.command_long(
+                    sysid,
+                    dialect.MAV_CMD_REQUEST_MESSAGE,
+                    (dialect.MAVLINK_MSG_ID_HOME_POSITION,),
+                    timeout_s=lc.command_timeout_s,
+                    retries=lc.command_retries,
+                )
+            except CommandError as exc:
+                log.warning("system %d: HOME_POSITION request failed: %s", sysid, exc)
+            await asyncio.sleep(0.5)
 
     # -- monitor ---------------------------------------------------------------------------------
     async def _monitor(self) -> None:

@@ -1,8 +1,9 @@
 """MAVLink links of the daemon: UDP endpoints (listening and/or connecting), sysid routing, the GCS
 HEARTBEAT, stream requests and COMMAND_LONG / COMMAND_ACK matching.
 
-Several aircraft may share one port: every packet teaches the route ``sysid -> (endpoint, address)``
-and every targeted send goes only to that route (pymavlink's udpin would answer the last peer heard).
+Several aircraft may share one port: packets teach the route ``sysid -> (endpoint, address)`` (the
+first packet, then only an autopilot HEARTBEAT may move it) and every targeted send goes only to that
+route (pymavlink's udpin would answer the last peer heard).
 Systems other than the configured aircraft and target are counted and ignored. Commands: one in
 flight per vehicle, matched to COMMAND_ACK by a future, retried with ``confirmation`` incremented.
 """
@@ -62,6 +63,7 @@ class LinkStats:
     commands_sent: int = 0
     command_retries: int = 0
     command_timeouts: int = 0
+    route_changes_refused: int = 0
     unknown_systems: set[int] = field(default_factory=set)
 
 
@@ -127,13 +129,27 @@ class MavlinkLink:
                 continue
             if self._on_packet is not None:
                 self._on_packet("in", bytes(msg.get_msgbuf()))
-            self.routes[sysid] = Route(endpoint, source)
+            self._learn_route(sysid, Route(endpoint, source), msg)
             if msg.get_type() == "COMMAND_ACK":
                 self._resolve_ack(sysid, msg)
             try:
                 self._on_message(msg)
             except Exception:  # a bug in a handler must not kill the receiver on hostile input
                 log.exception("error handling %s from system %d", msg.get_type(), sysid)
+
+    def _learn_route(self, sysid: int, route: Route, msg: MavlinkMessage) -> None:
+        """The first packet of a system sets its route; moving it needs an autopilot HEARTBEAT from
+        the new address, so a stray or malformed datagram claiming a known sysid (without signing we
+        cannot tell) does not redirect that aircraft's setpoints for the next second."""
+        old = self.routes.get(sysid)
+        if old == route:
+            return
+        if old is None or (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1):
+            self.routes[sysid] = route
+            if old is not None:
+                log.warning("system %d moved from %s:%d to %s:%d", sysid, *old.address, *route.address)
+            return
+        self.stats.route_changes_refused += 1
 
     def _resolve_ack(self, sysid: int, msg: MavlinkMessage) -> None:
         fut = self._acks.get((sysid, int(msg.command)))

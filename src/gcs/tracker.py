@@ -71,11 +71,22 @@ class TickClock:
         #: wall time at which some (not all) aircraft first reported the next tick, if pending.
         self.pending_since_s: float | None = None
 
-    def update(self, times_ms: Sequence[int], now_s: float = 0.0) -> int | None:
+    def update(
+        self, times_ms: Sequence[int], now_s: float = 0.0, latest_ms: Sequence[int] = ()
+    ) -> int | None:
+        """The new tick, if any.
+
+        Args:
+            times_ms: per aircraft holding the clock, the time at which its whole state (ATTITUDE and
+                GLOBAL_POSITION_INT) is known [ms].
+            now_s: wall clock (time.monotonic) [s].
+            latest_ms: per aircraft, its latest telemetry time of any kind [ms]: one message of the new
+                instant is enough to start the wall-clock wait (default: ``times_ms``).
+        """
         if not times_ms:
             return None
         k_all = int(min(times_ms) // self.period_ms)
-        k_any = int(max(times_ms) // self.period_ms)
+        k_any = int(max(latest_ms or times_ms) // self.period_ms)
         last = self.last_k
         if last is not None and k_any < last - 60_000 / self.period_ms:
             last = None  # the vehicle clock went back: reboot

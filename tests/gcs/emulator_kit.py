@@ -230,6 +230,9 @@ class Rig:
     emulator_options: dict[str, Any] = field(default_factory=dict)
     planner_factory: PlannerFactory = make_planner
     lockstep_timeout_s: float = 0.5
+    #: the in-process emulator shares the event loop with the daemon: uncapped, its free-run bursts
+    #: (warm-up loiter, nobody holds the clock) overflow the daemon's UDP receive buffer.
+    real_time_factor: float | None = 12.0
     wall_limit_s: float = 60.0
 
     emu: Emulator | None = None
@@ -277,7 +280,7 @@ class Rig:
                 "airframe": "kinematic",
                 "lockstep": True,
                 "lockstep_timeout_s": self.lockstep_timeout_s,
-                "real_time_factor": None,
+                "real_time_factor": self.real_time_factor,
                 "duration_s": self.duration_s,
                 "truth_log": self.tmp_path / "truth.jsonl",
                 "network": NetworkConfig(LOOPBACK, 0, 0, gcs_address),
