@@ -4,9 +4,11 @@ Two aircraft (6-DOF by default), the ground target, both cameras and the full de
 (HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE 10 Hz, GLOBAL_POSITION_INT 10 Hz, VFR_HUD,
 EXTENDED_SYS_STATE, camera HEARTBEAT + CAMERA_TRACKING_GEO_STATUS 5 Hz, target HEARTBEAT), real UDP
 sockets, and a plain UDP sink in a separate process draining and counting what arrives. Prints the
-simulated seconds per wall second. Also prints the core World.step rate without sockets.
+simulated seconds per wall second. Also prints the core World.step rate without sockets, and the
+machine's load average before and after (the figures are only comparable at similar load).
 
     python benchmarks/bench_autopilot_sim.py [--sim-seconds 120] [--airframe 6dof|kinematic]
+        [--nav-noise paper|none]
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import multiprocessing as mp
+import os
 import socket
 import time
 from dataclasses import replace
@@ -59,10 +62,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-seconds", type=float, default=120.0)
     ap.add_argument("--airframe", choices=["6dof", "kinematic"], default="6dof")
+    ap.add_argument("--nav-noise", choices=["paper", "none"], default="paper")
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
 
     # Core stepping, no sockets.
-    world = World(EmulatorConfig(airframe=args.airframe))
+    world = World(EmulatorConfig(airframe=args.airframe, nav_noise=args.nav_noise))
     world.initial_output()
     steps = 3000
     t0 = time.process_time()
@@ -82,7 +87,12 @@ def main() -> None:
     sink.start()
     try:
         port = port_r.recv()
-        cfg = EmulatorConfig(airframe=args.airframe, real_time_factor=None, duration_s=args.sim_seconds)
+        cfg = EmulatorConfig(
+            airframe=args.airframe,
+            real_time_factor=None,
+            duration_s=args.sim_seconds,
+            nav_noise=args.nav_noise,
+        )
         cfg = replace(cfg, network=NetworkConfig("127.0.0.1", 0, 0, ("127.0.0.1", port)))
         sim_s, wall_s, cpu_s, sent = asyncio.run(_run(cfg))
         stop_w.send(True)
@@ -97,6 +107,7 @@ def main() -> None:
         f"{sent} datagrams sent ({sent / sim_s:.0f} per simulated s), "
         f"{received} received ({nbytes / 1e6:.1f} MB)"
     )
+    print(f"1-min load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after (2 cores shared)")
 
 
 if __name__ == "__main__":
