@@ -218,3 +218,26 @@ def test_attitude_setpoint_sign_test_still_sees_the_true_turn() -> None:
         for _ in range(100):
             w.step()
     assert w.slots[0].state.roll_rad == pytest.approx(math.radians(20.0), abs=math.radians(2.0))
+
+
+def test_request_message_reports_the_same_estimate_as_the_stream_of_that_instant() -> None:
+    from test_mavlink_endpoint import command
+
+    w = World(EmulatorConfig(airframe="kinematic", nav_noise="paper", seed=9))
+    w.initial_output()
+    streamed = None
+    for _ in range(200):
+        out = w.step()
+        att = [m for lk, c, m in out if lk == 0 and c == 1 and m.get_type() == "ATTITUDE"]
+        if att:
+            streamed = att[-1]
+            break
+    assert streamed is not None
+    replies = command(w, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_ATTITUDE)
+    asked = [m for m in replies if m.get_type() == "ATTITUDE"]
+    assert len(asked) == 1
+    assert (asked[0].roll, asked[0].pitch, asked[0].yaw) == pytest.approx(
+        (streamed.roll, streamed.pitch, streamed.yaw), abs=1e-6
+    )
+    truth = w.slots[0].state
+    assert asked[0].roll != pytest.approx(truth.roll_rad, abs=1e-9)  # the estimate, not the truth
