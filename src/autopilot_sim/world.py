@@ -545,9 +545,11 @@ class World:
             self.truth.close()
 
     def _aircraft_event(self, sysid: int, text: str) -> None:
-        self._event(f"aircraft {sysid}: {text}")
+        self.record_event(f"aircraft {sysid}: {text}")
 
-    def _event(self, text: str) -> None:
+    def record_event(self, text: str) -> None:
+        """Note an event at the current instant: kept in :attr:`events` (last 100), logged at INFO,
+        and written to the truth log as an ``event`` record."""
         t = self.time_s
         self.events.append((t, text))
         del self.events[:-100]
@@ -589,7 +591,7 @@ class World:
             if modes.has_timed_transitions:
                 event = modes.update(ac.state, now_s)
                 if event is not None:
-                    s.endpoint._event(event)
+                    s.endpoint.report_event(event)
                     s.targets = None
             targets = s.targets
             if nav or targets is None:
@@ -928,7 +930,7 @@ class Emulator:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     self.lockstep_timeouts += 1
-                    world._event(f"lockstep timeout at tick {world.tick_index}")
+                    world.record_event(f"lockstep timeout at tick {world.tick_index}")
                     break
                 self._wake.clear()
                 with contextlib.suppress(TimeoutError):

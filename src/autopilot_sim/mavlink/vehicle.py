@@ -211,7 +211,8 @@ class AircraftEndpoint:
         self.navigation = navigation
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _event(self, text: str) -> None:
+    def report_event(self, text: str) -> None:
+        """Pass a short event text (mode change, arming, parameter set...) to ``on_event``."""
         if self._on_event is not None:
             self._on_event(text)
 
@@ -355,14 +356,14 @@ class AircraftEndpoint:
                 return _DENIED
             if p[0] == 1.0:
                 self.modes.armed = True
-                self._event("armed")
+                self.report_event("armed")
                 return _ACCEPTED
             if p[0] == 0.0:
                 # ArduPlane refuses a MAVLink disarm in flight unless forced with the magic number.
                 if p[1] != _FORCE_DISARM_MAGIC:
                     return _FAILED
                 self.modes.armed = False
-                self._event("disarmed (forced)")
+                self.report_event("disarmed (forced)")
                 return _ACCEPTED
             return _DENIED
         if cmd == _M.MAV_CMD_DO_SET_MODE:
@@ -374,7 +375,7 @@ class AircraftEndpoint:
                 else self.modes.set_px4_mode(4, 5, state, now_us * 1e-6)
             )
             if ok:
-                self._event(f"mode {self.modes.mode_name}")
+                self.report_event(f"mode {self.modes.mode_name}")
             return _ACCEPTED if ok else _FAILED
         if cmd == _M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_message_interval(self.streams, p[0], p[1], now_us)
@@ -419,7 +420,7 @@ class AircraftEndpoint:
             if not ok and int(custom) == 6:
                 return _TEMP_REJECTED  # OFFBOARD without a live setpoint stream
         if ok and self.modes.mode_name != before:
-            self._event(f"mode {self.modes.mode_name}")
+            self.report_event(f"mode {self.modes.mode_name}")
         return _ACCEPTED if ok else _FAILED
 
     def _set_mode_message(self, msg: MavlinkMessage, now_us: int, state: AircraftState) -> list[Outgoing]:
@@ -500,7 +501,7 @@ class AircraftEndpoint:
         value = decode_param_value(raw, spec.param_type, self.params.bytewise) if _finite(raw) else math.nan
         if self.params.set(name, value):
             self.modes.set_params(self.params.mode_params())
-            self._event(f"param {name}={self.params.get(name):g}")
+            self.report_event(f"param {name}={self.params.get(name):g}")
         else:
             self._reject("param_sets_refused", "param-set", "PARAM_SET %s=%r refused", name, raw)
         return [(AUTOPILOT_COMPONENT, self._param_value(i))]
