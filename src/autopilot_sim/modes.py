@@ -459,15 +459,6 @@ class ModeLogic:
                 else 0.0,
             )
         o = self._orbit
-        base = orbit_loop_targets(
-            state,
-            o.center_north_m,
-            o.center_east_m,
-            o.radius_m,
-            o.clockwise,
-            o.altitude_m,
-            p.cruise_airspeed_mps,
-        )
         if self.profile is Profile.ARDUPILOT and self._plane_mode is PlaneMode.GUIDED:
             roll = (
                 _clamp(self._forced_roll_rad, p.roll_limit_rad)
@@ -482,17 +473,28 @@ class ModeLogic:
             if throttle is None and p.trim_throttle > 0.01 and self._fresh(self._forced_throttle_t, now_s):
                 throttle = self._forced_throttle
             if roll is not None:
-                base = LoopTargets(
+                # Forced roll replaces the loiter's course command (no orbit guidance needed).
+                return LoopTargets(
                     roll_rad=roll,
                     course_rad=None,
-                    altitude_m=base.altitude_m,
-                    airspeed_mps=base.airspeed_mps,
+                    altitude_m=o.altitude_m,
+                    airspeed_mps=p.cruise_airspeed_mps,
+                    pitch_rad=pitch,
+                    throttle=throttle,
                 )
-            if pitch is not None or throttle is not None:
-                base = replace(base, pitch_rad=pitch, throttle=throttle)
-            return base
-        if throttle is not None:
-            base = replace(base, throttle=throttle)
+        else:
+            pitch = None
+        base = orbit_loop_targets(
+            state,
+            o.center_north_m,
+            o.center_east_m,
+            o.radius_m,
+            o.clockwise,
+            o.altitude_m,
+            p.cruise_airspeed_mps,
+        )
+        if pitch is not None or throttle is not None:
+            base = replace(base, pitch_rad=pitch, throttle=throttle)
         return base
 
 
