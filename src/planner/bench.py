@@ -6,7 +6,13 @@ d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and so
 30 warm-up + 300); statistics are over the steps after the warm-up. Figures are wall-clock on the
 machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
 
-Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--json PATH] [--lambda-d X]``
+Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--json PATH] [--lambda-d X]
+[--lambda-d-future X]``. ``--lambda-d`` replaces Table 1's lambda_d = 10 everywhere in eq. (10);
+``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1} differently (both are
+deviations from the paper, for comparison; the default is Table 1).
+
+Iteration counts do not depend on the machine's load, wall-clock times do: the load average is
+printed and stored with the figures.
 """
 
 from __future__ import annotations
@@ -88,6 +94,8 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
     n = params.n_aircraft
     u = sim.truth_state[3: 4 * n: 4].copy()
     times, iters, first, conv, est_err, noise, wind_err = [], [], [], [], [], [], []
+    conv_iters: list[int] = []
+    attempts_list: list[int] = []
     statuses: dict[str, int] = {}
     for k in range(steps):
         y = sim.measure()
@@ -103,6 +111,9 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
             statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
             times.append(dt * 1e3)
             iters.append(res.iterations)
+            attempts_list.append(res.attempts)
+            if res.status is PlanStatus.CONVERGED:
+                conv_iters.append(res.iterations)
             first.append(res.first_attempt_converged)
             conv.append(res.status is PlanStatus.CONVERGED)
             x = sim.truth_state
@@ -123,6 +134,11 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
         "p95_ms": float(np.percentile(t, 95)),
         "max_ms": float(t.max()),
         "mean_iterations": float(np.mean(iters)) if iters else 0.0,
+        "p95_iterations": float(np.percentile(iters, 95)) if iters else 0.0,
+        "mean_iterations_converged": float(np.mean(conv_iters)) if conv_iters else float("nan"),
+        "mean_attempts": float(np.mean(attempts_list)) if attempts_list else 0.0,
+        "ms_per_iteration": float(t.sum() / max(1, int(np.sum(iters)))) if iters else float("nan"),
+        "over_budget_steps": int(np.sum(t > 1e3 * options.time_budget_s)),
         "first_attempt_pct": 100.0 * float(np.mean(first)) if first else 0.0,
         "converged_pct": 100.0 * float(np.mean(conv)) if conv else 0.0,
         "mean_est_err_m": float(np.mean(est_err)) if est_err else float("nan"),
@@ -138,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=WARMUP_STEPS + 300)
     ap.add_argument("--json", type=Path, default=None, help="write the results to this file")
     ap.add_argument("--lambda-d", type=float, default=None, help="override lambda_d (default: Table 1)")
+    ap.add_argument("--lambda-d-future", type=float, default=None,
+                    help="weight of the future accelerations only (default: lambda_d)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
@@ -153,14 +171,17 @@ def main(argv: list[str] | None = None) -> int:
         params = replace(params, lambda_d=args.lambda_d)
     options = SolverOptions(seed=args.seed)
     t0 = time.perf_counter()
-    problem = MpcMheProblem(params)
+    problem = MpcMheProblem(params, future_lambda_d=args.lambda_d_future)
     build_s = time.perf_counter() - t0
     table2, source = _table2()
-    print(f"planner-bench: lambda_d = {params.lambda_d}, {args.steps} steps/case ({WARMUP_STEPS} warm-up), "
-          f"build {build_s:.1f} s, compiled={problem.solver.compiled}")
+    load0 = os.getloadavg()
+    ldf = args.lambda_d_future if args.lambda_d_future is not None else params.lambda_d
+    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), {args.steps} steps/case "
+          f"({WARMUP_STEPS} warm-up), build {build_s:.1f} s, compiled={problem.solver.compiled}, "
+          f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     print(f"paper's Table 2 from {source}")
-    header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'1st%':>7}"
-              f"{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
+    header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
+              f"{'1st%':>7}{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
     print(header)
     results = []
     for name in names:
@@ -169,14 +190,19 @@ def main(argv: list[str] | None = None) -> int:
         scen, wind = CASES[name]
         paper = table2[scen][str(round(math.hypot(*wind)))]
         print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
-              f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
+              f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
+              f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
               f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
               f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
               f"     {r['mean_wind_err_mps']:5.2f}",
               flush=True)
+    load1 = os.getloadavg()
+    print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     if args.json is not None:
-        args.json.write_text(json.dumps({"lambda_d": params.lambda_d, "steps": args.steps, "build_s": build_s,
-                                         "paper_table2_source": source, "results": results}, indent=2))
+        summary = {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": args.steps,
+                   "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
+                   "time_budget_s": options.time_budget_s, "paper_table2_source": source, "results": results}
+        args.json.write_text(json.dumps(summary, indent=2))
     return 0
 
 

@@ -102,6 +102,13 @@ class MinMaxSettings:
             ``_curvature_step_z``); symmetric for the min player when the Schur complement is not
             positive definite.
         hold_mu_on_escape: do not decrease mu at iterations that needed a curvature step.
+        separate_dual_step: multipliers take their own fraction-to-boundary length (not the primal one).
+        modify_schur: when the Schur complement is not positive definite, flip its negative eigenvalues
+            (modified Newton step for the min player) instead of growing eps_u.
+        min_curvature_length: length (in u's units) of the negative-curvature component added to the
+            step when the Schur complement is indefinite (0 = off).
+        multiplier_safeguard: kappa > 1 keeps each lam within [mu / (kappa F), kappa mu / F] after a
+            step (0 = off).
         second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
     """
@@ -122,8 +129,13 @@ class MinMaxSettings:
     max_backtracks: int = 40
     escape_gradient: float = 0.0
     curvature_steps: bool = True
-    hold_mu_on_escape: bool = True
+    hold_mu_on_escape: bool = False
     second_order_corrections: int = 2
+    separate_dual_step: bool = True
+    modify_schur: bool = True
+    min_curvature_length: float = 0.0
+    multiplier_safeguard: float = 0.0
+    escape_multipliers: str = "product"
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -357,6 +369,7 @@ class MinMaxProblem:
         self._cons = _Evaluator(cons)
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
+        self._schur_nc: FloatArray | None = None
 
     # -- evaluation helpers ---------------------------------------------------------------------
 
@@ -452,6 +465,7 @@ class MinMaxProblem:
         status = MinMaxStatus.MAX_ITERATIONS
         iteration = 0
         escapes = 0
+        escaped_last = False
         while True:
             out = self._kkt(v, lam, p)
             g = out[1].copy()
@@ -482,14 +496,21 @@ class MinMaxProblem:
                     v, lam = step[0], step[1]
                     iteration += 1
                     escapes += 1
+                    escaped_last = True
                     continue
             # inertia-controlled factorisation
             factors = None
             timed_out = False
+            u_mod = 0.0
             for _ in range(st.max_inertia_tries):
                 factors, failed = self._factor(w_mat, eps_u, eps_z)
                 if factors is not None:
                     break
+                if failed == "u" and st.modify_schur:
+                    modified = self._factor_modified_u(w_mat, eps_z)
+                    if modified is not None:
+                        factors, u_mod = modified
+                        break
                 if st.deadline is not None and time.perf_counter() > st.deadline:
                     timed_out = True
                     break
@@ -505,9 +526,9 @@ class MinMaxProblem:
                 status = MinMaxStatus.TIME_LIMIT if timed_out else MinMaxStatus.INERTIA_FAILURE
                 break
             if record:
-                history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z)))
+                history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z, u_mod)))
             if (grad_norm <= st.gradient_tolerance and comp <= st.complementarity_tolerance
-                    and eps_u <= st.eps_tolerance and eps_z <= st.eps_tolerance):
+                    and max(eps_u, eps_z, u_mod) <= st.eps_tolerance):
                 status = MinMaxStatus.CONVERGED
                 break
             if iteration >= st.max_iterations:
@@ -537,7 +558,6 @@ class MinMaxProblem:
             sol = self._backsolve(factors, w_mat, rhs)
             dv0, dv1 = sol[:, 0], sol[:, 1]
             jdv0 = jac @ dv0
-            jdv1 = jac @ dv1
             if m and st.mu_schedule == "predictor":
                 # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
                 dlam_aff = -lam - dscale * jdv0
@@ -545,9 +565,25 @@ class MinMaxProblem:
                 gap = float(lam @ big_f) / m
                 gap_aff = float((lam + a_aff * dlam_aff) @ (big_f + a_aff * jdv0)) / m
                 sigma = min(1.0, max(0.0, gap_aff / gap)) ** 3 if gap > 0 else 0.0
-                mu = max(st.mu_min, sigma * gap)
+                mu_new = max(st.mu_min, sigma * gap)
+                if st.hold_mu_on_escape and (u_mod > st.eps_tolerance or eps_u > st.eps_tolerance
+                                             or eps_z > st.eps_tolerance or escaped_last):
+                    # the path is not a local saddle here: do not follow it towards mu = 0
+                    mu_new = max(mu_new, mu)
+                mu = mu_new
+            escaped_last = False
             dv = dv0 + mu * dv1
-            jdv = jdv0 + mu * jdv1
+            if u_mod > st.eps_tolerance and st.min_curvature_length > 0.0 and self._schur_nc is not None:
+                # negative curvature of the min player (reduced, z following its linear response
+                # dz = -W_zz^-1 W_zu du): the modified Newton step alone vanishes at a stationary
+                # point; descend along the eigenvector in the sense of the reduced gradient
+                du = self._schur_nc
+                w_zu = w_mat[nu:, :nu]
+                dz_nc = -np.linalg.solve(w_mat[nu:, nu:], w_zu @ du) if nz else np.zeros(0)
+                slope = float(du @ (g[:nu] + jac[:, :nu].T @ (sign * lam)))
+                sgn = -1.0 if slope > 0.0 else 1.0
+                dv = dv + sgn * st.min_curvature_length * np.concatenate([du, dz_nc])
+            jdv = jac @ dv if m else np.zeros(0)
             dlam = mu * inv_f - lam - dscale * jdv
             if m and st.second_order_corrections:
                 # second-order correction for curved constraints: with q = F(v + dv) - F - J dv the
@@ -566,7 +602,12 @@ class MinMaxProblem:
                     dv = dv + corr
                     jdv = jac @ dv
                     dlam = mu * inv_f - lam - dscale * (jdv + q)
-            alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
+            if m and st.separate_dual_step:
+                alpha = self._max_step(big_f, jdv, lam, np.zeros(m), st.fraction_to_boundary)
+                alpha_dual = self._max_step(big_f, np.zeros(m), lam, dlam, st.fraction_to_boundary)
+            else:
+                alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
+                alpha_dual = -1.0
             if m:
                 alpha = min(alpha, self._curved_step(v, dv, big_f, jdv, p, st.fraction_to_boundary))
             # backtrack on the true constraints
@@ -585,9 +626,13 @@ class MinMaxProblem:
                 status = MinMaxStatus.LINE_SEARCH_FAILURE
                 break
             v = v_new
-            lam = lam + alpha * dlam
+            lam = lam + (alpha if alpha_dual < 0.0 else alpha_dual) * dlam
             if m:
                 lam = np.maximum(lam, 1e-300)
+                if st.multiplier_safeguard > 1.0:
+                    f_now = self._cons(v, p)[0]
+                    kap = st.multiplier_safeguard
+                    lam = np.clip(lam, mu / (kap * f_now), kap * mu / f_now)
             if record:
                 history[-1] = (history[-1][0], history[-1][1], mu, alpha, history[-1][4])
             if st.mu_schedule == "monotone" and m:
@@ -631,12 +676,14 @@ class MinMaxProblem:
         jz = jac[rows, nu:]
         gphi = g[nu:] + jz.T @ (mu / fz)
         ev, q = np.linalg.eigh(w_mat[nu:, nu:])
-        floor = max(1e-8, 1e-8 * float(np.max(np.abs(ev))))
+        # modified Newton: eigenvalues of the wrong sign flipped and all magnitudes floored at the
+        # largest wrong one (so that nearly singular directions do not swamp the step)
+        floor = max(float(ev[-1]), 1e-6 * (1.0 + float(np.max(np.abs(ev)))))
         mag = np.maximum(np.abs(ev), floor)
-        coef = (q.T @ gphi) / mag
+        qg = q.T @ gphi
+        newton_dir = q @ (qg / mag)
         qt = q[:, -1]
-        gq = float(qt @ gphi)
-        base_dir = q[:, :-1] @ coef[:-1]
+        gq = float(qg[-1])
         tau = st.fraction_to_boundary
 
         def boundary(d: FloatArray) -> float:
@@ -657,17 +704,22 @@ class MinMaxProblem:
         senses = [1.0 if gq >= 0.0 else -1.0]
         if abs(gq) <= 1e-3 * (float(np.linalg.norm(gphi)) + 1e-12) or abs(gq) < 1e-10:
             senses.append(-senses[0])
+        # candidates: the modified Newton direction, and the pure negative-curvature direction in
+        # each sense, scaled to the linearised boundary (the merit grows along it until the barrier
+        # stops it); the best trial point wins
+        candidates: list[tuple[FloatArray, float]] = [(newton_dir, 1.0)]
+        for sgn in senses:
+            t_nc = boundary(sgn * qt)
+            length = min(tau * t_nc, 1e3) if math.isfinite(t_nc) else 1e3
+            candidates.append((sgn * qt, length))
         best: tuple[float, FloatArray, FloatArray, float] | None = None
-        for s in senses:
-            t_nc = boundary(s * qt)
-            length = max(abs(float(coef[-1])), min(tau * t_nc, 1e3) if math.isfinite(t_nc) else 1e3)
-            d = base_dir + s * length * qt
+        for d, length in candidates:
             a_max = boundary(d)
-            alpha = min(1.0, tau * a_max) if math.isfinite(a_max) else 1.0
+            alpha = min(length, tau * a_max) if math.isfinite(a_max) else length
             full = np.zeros_like(v)
             full[nu:] = alpha * d
             alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)
-            for _ in range(st.max_backtracks + 1):
+            for _ in range(min(st.max_backtracks, 30) + 1):
                 trial = v.copy()
                 trial[nu:] += alpha * d
                 val = merit(trial)
@@ -679,11 +731,16 @@ class MinMaxProblem:
         if best is None:
             return None
         _, v_new, f_new, alpha = best
-        # multipliers: keep each product lam F (constraints that did not move keep their lam), never
-        # below the barrier's mu / F
+        # multipliers of the moved player: see MinMaxSettings.escape_multipliers
         lam_new = lam.copy()
-        lam_new[rows] = np.maximum(lam[rows] * (fz / f_new[rows]), mu / f_new[rows]) if 0 else \
-            lam[rows] * (fz / f_new[rows])
+        f_old = fz
+        f_nz = f_new[rows]
+        if st.escape_multipliers == "product":
+            lam_new[rows] = lam[rows] * (f_old / f_nz)
+        elif st.escape_multipliers == "barrier":
+            lam_new[rows] = mu / f_nz
+        elif st.escape_multipliers == "bounded":
+            lam_new[rows] = np.minimum(lam[rows] * (f_old / f_nz), np.maximum(lam[rows], mu / f_nz))
         return v_new, lam_new, alpha
 
     def _escape(
@@ -802,6 +859,41 @@ class MinMaxProblem:
                 return None, "u"
             return (lz, x, ls), None
         return (lz, None, None), None
+
+    def _factor_modified_u(
+        self, w_mat: FloatArray, eps_z: float
+    ) -> tuple[tuple[FloatArray | None, FloatArray | None, FloatArray | None], float] | None:
+        """Factors with the Schur complement's eigenvalues made positive (flipped, floored at the most
+        negative one's magnitude): a modified Newton step for the min player instead of an eps_u shift.
+
+        Returns (factors, size of the modification) or None if W_zz + eps_z I is not negative definite.
+        """
+        nu = self.n_u
+        lz = None
+        x = None
+        schur = w_mat[:nu, :nu].copy()
+        if self.n_z:
+            neg_wzz = -w_mat[nu:, nu:]
+            if eps_z:
+                neg_wzz = neg_wzz + eps_z * np.eye(self.n_z)
+            lz = _chol(neg_wzz)
+            if lz is None:
+                return None
+            x = _trsolve(lz, w_mat[nu:, :nu])
+            schur += x.T @ x
+        ev, q = np.linalg.eigh(0.5 * (schur + schur.T))
+        if ev[0] > 0.0:
+            mag = ev
+            shift = 0.0
+        else:
+            floor = max(-float(ev[0]), 1e-8 * (1.0 + float(np.max(np.abs(ev)))))
+            mag = np.maximum(np.abs(ev), floor)
+            shift = 2.0 * floor
+        ls = _chol((q * mag) @ q.T)
+        if ls is None:
+            return None
+        self._schur_nc = q[:, 0].copy() if shift > 0.0 else None
+        return (lz, x, ls), shift
 
     def _backsolve(
         self,

@@ -58,6 +58,9 @@ class MpcMheTuning:
         eps_shrink: see MinMaxSettings.
         eps_max: see MinMaxSettings.
         interior_margin: relative margin by which starts are pulled inside U, D and W.
+        attempt_iterations: iteration cap of every attempt but the last possible one (converging
+            attempts take 15-60 iterations; a failing one should not burn the step's budget), None = no cap.
+        boundary_start: after the cold start, try a start with bang-bang future accelerations.
         compile: "auto" (C if gcc works, else SX), "c", or "none".
     """
 
@@ -68,6 +71,8 @@ class MpcMheTuning:
     eps_shrink: float = 0.25
     eps_max: float = 1e2
     interior_margin: float = 0.02
+    attempt_iterations: int | None = 60
+    boundary_start: bool = True
     compile: CompileMode = "auto"
 
 
@@ -80,8 +85,14 @@ class MpcMheProblem:
         p = (u_{k-L}, ..., u_{k-1} (N each), y_{k-L}, ..., y_k (4N+2 each)).
     """
 
-    def __init__(self, params: TrackingParams, tuning: MpcMheTuning | None = None) -> None:
+    def __init__(self, params: TrackingParams, tuning: MpcMheTuning | None = None, *,
+                 future_lambda_d: float | None = None) -> None:
+        if future_lambda_d is not None and not (math.isfinite(future_lambda_d) and future_lambda_d > 0.0):
+            raise ValueError("future_lambda_d must be finite and > 0")
         self.params = params
+        #: weight of the future accelerations d_k..d_{k+K-1} in eq. (10) if it differs from lambda_d
+        #: (a deviation from the paper, None = the paper's single lambda_d; see planner-bench).
+        self.future_lambda_d = future_lambda_d
         self.tuning = tuning or MpcMheTuning()
         n = params.n_aircraft
         big_l, big_k = params.past_horizon, params.future_horizon
@@ -103,6 +114,9 @@ class MpcMheProblem:
         off = big_l * n
         y_list = [p[off + ny * i: off + ny * i + ny] for i in range(big_l + 1)]
         cost = condensed_cost(x0, u_past, u_future, d_list, w, y_list, params)
+        if future_lambda_d is not None and future_lambda_d != params.lambda_d:
+            extra = future_lambda_d - params.lambda_d
+            cost = cost - extra * sum(ca.dot(d, d) for d in d_list[big_l:])
         states = simulate(x0, u_past + u_future, d_list, w, params)
         ubar = params.max_roll_rad
         fu: ca.SX = ca.vertcat((ubar - u) / ubar, (ubar + u) / ubar)
@@ -328,6 +342,22 @@ class MpcMhe:
         ld = np.vstack([ld2[1:], ld2[-1:]]).reshape(-1)
         return np.concatenate([lu, ld, lz[5 * nd:]])
 
+    def _boundary_z(self, ys: FloatArray, w_guess: FloatArray) -> FloatArray:
+        """A cold start whose future accelerations are bang-bang: the largest acceleration in D pointing
+        away from the nearer aircraft (where the max player's local maxima lie when lambda_d is
+        small: J_k is convex in the early future d, so its maxima over D are on the boundary)."""
+        pr = self.params
+        n = pr.n_aircraft
+        tg = ys[-1, 4 * n: 4 * n + 2]
+        dists = [float(np.hypot(*(ys[-1, 4 * j: 4 * j + 2] - tg))) for j in range(n)]
+        j = int(np.argmin(dists))
+        away = tg - ys[-1, 4 * j: 4 * j + 2]
+        norm = float(np.max(np.abs(away)))
+        d = np.zeros((pr.past_horizon + pr.future_horizon, 2))
+        if norm > 0.0:
+            d[pr.past_horizon:] = away / norm * pr.max_target_accel_mps2
+        return self._feasible_z(self._cold_x0(ys), d.reshape(-1), w_guess)
+
     def _random_start(self, ys: FloatArray, w_guess: FloatArray) -> tuple[FloatArray, FloatArray]:
         pr = self.params
         rng = self._rng
@@ -370,17 +400,24 @@ class MpcMhe:
         for attempt in range(opts.max_attempts):
             if attempt > 0 and time.perf_counter() >= deadline:
                 break
+            u_meas = self._interior_u(np.tile(ys[-1, [4 * j + 3 for j in range(n)]], big_k))
             if attempt < len(starts):
                 u0, z0, lam0, mu0 = starts[attempt]
             elif attempt == len(starts):
                 # cold start from the measurements
-                u_meas = self._interior_u(np.tile(ys[-1, [4 * j + 3 for j in range(n)]], big_k))
                 z0 = self._feasible_z(self._cold_x0(ys), np.zeros(self.problem.n_d), w_guess)
                 u0, lam0, mu0 = u_meas, None, tun.mu_initial_cold
+            elif attempt == len(starts) + 1 and tun.boundary_start:
+                u0, z0 = u_meas, self._boundary_z(ys, w_guess)
+                lam0, mu0 = None, tun.mu_initial_cold
             else:
                 u0, z0 = self._random_start(ys, w_guess)
                 lam0, mu0 = None, tun.mu_initial_cold
-            res = self.problem.solver.solve(u0, z0, p, replace(base, mu_initial=mu0), multipliers0=lam0)
+            cap = opts.max_iterations
+            if tun.attempt_iterations is not None and attempt < opts.max_attempts - 1:
+                cap = min(cap, tun.attempt_iterations)
+            res = self.problem.solver.solve(u0, z0, p, replace(base, mu_initial=mu0, max_iterations=cap),
+                                            multipliers0=lam0)
             attempts += 1
             total_iter += res.iterations
             self.last_solver_result = res
