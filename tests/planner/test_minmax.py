@@ -65,8 +65,10 @@ def test_convex_concave_box_qp_matches_nested_optimisation(seed: int, nu: int, n
     u_ref, z_ref = _nested_saddle(a, b, c, ga, gc, 1.0)
     np.testing.assert_allclose(res.u, u_ref, atol=2e-5)
     np.testing.assert_allclose(res.z, z_ref, atol=2e-5)
-    assert res.gradient_norm <= 1e-9 and res.complementarity <= 1e-9
-    assert res.eps_u <= 1e-6 and res.eps_z <= 1e-6
+    assert res.gradient_norm <= 1e-9
+    assert res.complementarity <= 1e-9
+    assert res.eps_u <= 1e-6
+    assert res.eps_z <= 1e-6
 
 
 def test_active_bounds_on_both_players() -> None:
@@ -104,25 +106,31 @@ def test_nonconvex_nonconcave_finds_local_minmax_where_newton_does_not() -> None
         g, h = grad(v[:1], v[1:])
         v = v - np.linalg.solve(np.asarray(h), np.asarray(g).ravel())
     g, h = grad(v[:1], v[1:])
-    assert np.linalg.norm(np.asarray(g)) < 1e-12 and np.max(np.abs(v)) < 0.2
+    assert np.linalg.norm(np.asarray(g)) < 1e-12
+    assert np.max(np.abs(v)) < 0.2
     h = np.asarray(h)
-    assert h[0, 0] < 0.0 and h[1, 1] > 0.0
+    assert h[0, 0] < 0.0
+    assert h[1, 1] > 0.0
     # the interior-point method with inertia control from the same start does not stop there
     res = prob.solve(np.array([0.1]), np.array([0.1]))
     assert res.converged
-    assert abs(abs(res.u[0]) - 1.0) < 0.1 and abs(abs(res.z[0]) - 1.0) < 0.1
+    assert abs(abs(res.u[0]) - 1.0) < 0.1
+    assert abs(abs(res.z[0]) - 1.0) < 0.1
     g, h = grad(res.u, res.z)
     h = np.asarray(h)
     assert np.max(np.abs(np.asarray(g))) < 1e-4
-    assert h[0, 0] > 0.0 and h[1, 1] < 0.0
+    assert h[0, 0] > 0.0
+    assert h[1, 1] < 0.0
 
 
 def test_infeasible_start_and_statuses() -> None:
     prob, _ = _double_well()
     res = prob.solve(np.array([5.0]), np.array([0.0]))
-    assert res.status is MinMaxStatus.INFEASIBLE_START and not res.converged
+    assert res.status is MinMaxStatus.INFEASIBLE_START
+    assert not res.converged
     res = prob.solve(np.array([0.5]), np.array([0.5]), settings=MinMaxSettings(max_iterations=1))
-    assert res.status is MinMaxStatus.MAX_ITERATIONS and res.iterations == 1
+    assert res.status is MinMaxStatus.MAX_ITERATIONS
+    assert res.iterations == 1
 
 
 def test_unconstrained_and_parametrised() -> None:
@@ -151,6 +159,51 @@ def test_compiled_matches_sx() -> None:
     cc = MinMaxProblem(u, z, f, cons_u, cons_z, compile="auto", name="test_qp")
     r1 = sx.solve(np.zeros(3), np.zeros(2))
     r2 = cc.solve(np.zeros(3), np.zeros(2))
-    assert r1.converged and r2.converged
+    assert r1.converged
+    assert r2.converged
     np.testing.assert_allclose(r1.u, r2.u, atol=1e-9)
     np.testing.assert_allclose(r1.z, r2.z, atol=1e-9)
+
+
+def _convex_max_player() -> MinMaxProblem:
+    """f = (u - 0.3)^2 + 0.5 z^2 + 0.1 u z on [-1, 1]^2: convex in z, so the max player's local maxima
+    are the box ends z = +-1 (the pitchfork of the MPC/MHE with a small lambda_d, in one dimension)."""
+    u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 1)
+    f = (u[0] - 0.3) ** 2 + 0.5 * z[0] ** 2 + 0.1 * u[0] * z[0]
+    return MinMaxProblem(u, z, f, ca.vertcat(1 - u, 1 + u), ca.vertcat(1 - z, 1 + z), compile="none")
+
+
+def test_max_player_leaves_an_interior_stationary_point_for_a_boundary_maximum() -> None:
+    prob = _convex_max_player()
+    # (u, z) = (0, 0) is stationary (df/dz = z + 0.1 u = 0) and a minimum for the max player
+    res = prob.solve(np.array([0.0]), np.array([0.0]))
+    assert res.converged
+    assert res.eps_z <= 1e-6
+    assert abs(abs(res.z[0]) - 1.0) < 1e-4
+    # analytic local min-max of the branch found: z = 1 -> u = 0.25, z = -1 -> u = 0.35
+    u_ref = 0.25 if res.z[0] > 0 else 0.35
+    assert abs(res.u[0] - u_ref) < 1e-4
+    # the same from a start where the max player's gradient is zero and u cannot break the symmetry
+    # at once (u already at its unconstrained optimum for z = 0)
+    res = prob.solve(np.array([0.3]), np.array([-0.03]))
+    assert res.converged
+    assert abs(abs(res.z[0]) - 1.0) < 1e-4
+
+
+def test_curved_max_player_constraint_active_at_the_solution() -> None:
+    # max over the unit disc of -|z - c|^2 with c outside: z* = c / |c| (the speed bound of the target
+    # is such a concave quadratic constraint); the min player only shifts c
+    u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 2)
+    c = ca.vertcat(2.0 + 0.1 * u[0], 1.0)
+    f = u[0] ** 2 - ca.sumsqr(z - c)
+    prob = MinMaxProblem(u, z, f, ca.vertcat(1 - u, 1 + u), 1 - ca.sumsqr(z), compile="none")
+    res = prob.solve(np.array([0.5]), np.array([0.0, 0.0]))
+    assert res.converged
+    # independent answer: phi(u) = u^2 - (|c(u)| - 1)^2, minimised by a fine grid search
+    grid = np.linspace(-1.0, 1.0, 200001)
+    cx = 2.0 + 0.1 * grid
+    phi = grid**2 - (np.hypot(cx, 1.0) - 1.0) ** 2
+    u_ref = grid[np.argmin(phi)]
+    c_ref = np.array([2.0 + 0.1 * u_ref, 1.0])
+    assert abs(res.u[0] - u_ref) < 1e-4
+    np.testing.assert_allclose(res.z, c_ref / np.linalg.norm(c_ref), atol=1e-4)
