@@ -530,6 +530,9 @@ class Daemon:
         for s in actions.release:
             self.streamer.stop(s)
         latency: float | None = None
+        for s, roll in actions.prestream_mav_rad.items():
+            if self._send_setpoint(s, roll, t_ms):
+                self.streamer.set(s, roll, t_ms)
         for s, roll in actions.commands_mav_rad.items():
             if self._send_setpoint(s, roll, t_ms):
                 self.streamer.set(s, roll, t_ms)
@@ -647,9 +650,10 @@ class Daemon:
         try:
             if profile.needs_prestream:
                 vs = self.vehicles[sysid]
-                roll = vs.attitude.roll_rad if vs.attitude else 0.0
-                self.streamer.set(sysid, roll, vs.time_boot_ms or 0)
-                await asyncio.sleep(cfg.setpoints.px4_prestream_s)
+                if self.streamer.command(sysid) is None:
+                    roll = vs.attitude.roll_rad if vs.attitude else 0.0
+                    self.streamer.set(sysid, roll, vs.time_boot_ms or 0)
+                await self._prestream_wait(sysid, cfg.setpoints.px4_prestream_s)
             mode = profile.control_mode
             since = time.monotonic()
             await self.link.command_long(
@@ -666,6 +670,18 @@ class Daemon:
             self._event(self.core.mode_request_done(sysid, confirmed))
             if not confirmed:
                 self.streamer.stop(sysid)
+
+    async def _prestream_wait(self, sysid: int, duration_s: float) -> None:
+        """Let the pre-stream run ``duration_s`` of the aircraft's own time (PX4 judges the stream on
+        its clock) and of wall time (at least), bounded by 5x on the wall if its clock stalls."""
+        wall0 = time.monotonic()
+        t0 = self.vehicles[sysid].time_boot_ms
+        while time.monotonic() - wall0 < 5.0 * duration_s:
+            t = self.vehicles[sysid].time_boot_ms
+            vehicle_done = t is None or t0 is None or (t - t0) * 1e-3 >= duration_s
+            if vehicle_done and time.monotonic() - wall0 >= min(duration_s, 1.0):
+                return
+            await asyncio.sleep(0.02)
 
     async def _await_mode(self, sysid: int, mode: tuple[int, int], timeout_s: float, since_s: float) -> bool:
         """Wait for a HEARTBEAT received after ``since_s`` (wall) that reports ``mode``."""

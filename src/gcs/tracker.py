@@ -173,6 +173,8 @@ class TickActions:
     """What the daemon must do after planning tick k."""
 
     commands_mav_rad: dict[int, float] = field(default_factory=dict)
+    #: PX4: setpoints streamed to aircraft whose OFFBOARD request is in flight (not yet flown).
+    prestream_mav_rad: dict[int, float] = field(default_factory=dict)
     mode_requests: list[int] = field(default_factory=list)
     release: list[int] = field(default_factory=list)
     evasive_accel_ned: tuple[float, float] | None = None
@@ -514,6 +516,9 @@ class TrackerCore:
                 if auth is Authority.STANDBY:
                     self.authority[s] = Authority.REQUESTING
                     actions.mode_requests.append(s)
+                if self.authority[s] is Authority.REQUESTING and self.profile.needs_prestream:
+                    if u is not None:
+                        actions.prestream_mav_rad[s] = frames.mav_roll_from_paper(u)
                 elif auth is Authority.CONTROLLED and u is not None:
                     actions.commands_mav_rad[s] = frames.mav_roll_from_paper(u)
                     session.applied_paper[s] = u
@@ -522,8 +527,16 @@ class TrackerCore:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
                 if accel.shape == (2,) and np.all(np.isfinite(accel)):
                     actions.evasive_accel_ned = frames.enu_accel_to_ned(accel)
+        # everything not commanded stops streaming, except a PX4 pre-stream in flight (stopping it
+        # would make the OFFBOARD request fail)
+        prestreaming = {
+            s
+            for s in self.sysids
+            if self.profile.needs_prestream and self.authority[s] is Authority.REQUESTING
+        }
         actions.release = sorted(
-            set(actions.release) | {s for s in self.sysids if s not in actions.commands_mav_rad}
+            set(actions.release)
+            | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
         )
         actions.record = self._record(tick, result, actions)
         return actions
