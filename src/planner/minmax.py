@@ -20,10 +20,30 @@ offending eps by ``eps_growth`` and refactors; after a success each eps shrinks.
 converged only when the gradient of L, the complementarity and both eps are small, i.e. the
 (barrier-augmented) second-order conditions of a local min-max hold there without regularisation.
 
-The step is the fraction-to-boundary step on the linearised constraints and the multipliers, then
-halved until the true constraints are strictly positive. The barrier parameter follows either the
-monotone rule of the notes ("monotone") or a Mehrotra-style predictor ("predictor", default): W does
-not depend on mu, so the affine (mu = 0) direction and the mu direction come from one factorisation.
+Wrong inertia is corrected by modified Newton steps rather than by shifts alone (defaults; an eps
+shift gives a zero step at an exactly stationary point that is not a saddle, and the barrier path of
+a problem whose maxima lie on the boundary, e.g. the MPC/MHE of eq. 11 with Table 1's lambda_d,
+bifurcates away from the interior):
+
+* max player (``curvature_steps``): when W_zz + eps_tolerance I is not negative definite, a z-only
+  step (u fixed) on the barrier merit phi(z) = f + mu sum log Fz, with W_zz's wrong-signed eigenvalues
+  flipped and floored (Gill-Murray / More-Sorensen style) plus pure negative-curvature trials along
+  the top eigenvector up to the linearised boundary; the best trial that increases phi and keeps F > 0
+  wins; the moved constraints' multipliers keep their products lam F;
+* min player (``modify_schur``): when the Schur complement is not positive definite its eigenvalues
+  are flipped and floored in the factorisation (the step is then a descent direction of the reduced
+  problem); the size of the flip counts as eps_u in the convergence test.
+
+The step is the fraction-to-boundary step on the linearised constraints (primal) and on the
+multipliers (dual, its own length: ``separate_dual_step``), limited further for curved constraints
+by the root of their quadratic model along the step (one evaluation at the full step) after up to
+``second_order_corrections`` second-order corrections (without them a nearly active concave
+constraint, such as the target's speed bound, jams the step along its tangent), then halved until the
+true constraints are strictly positive. The barrier parameter follows either the monotone rule of the
+notes ("monotone") or a Mehrotra-style predictor ("predictor", default): W does not depend on mu, so
+the affine (mu = 0) direction and the mu direction come from one factorisation. ``deadline`` is
+checked at every iteration, including inside the inertia-correction loop, so a solve ends at most
+about one iteration after it.
 
 Build once, solve many: :class:`MinMaxProblem` takes CasADi SX expressions, builds one CasADi Function
 returning (f, grad f, F, J, hess L) and one returning F, optionally compiles them to C with the system
@@ -109,6 +129,11 @@ class MinMaxSettings:
             step when the Schur complement is indefinite (0 = off).
         multiplier_safeguard: kappa > 1 keeps each lam within [mu / (kappa F), kappa mu / F] after a
             step (0 = off).
+        escape_multipliers: after a max-player curvature step its multipliers are "product" (keep
+            lam F), "barrier" (mu / F) or "keep" (unchanged), "bounded" (product, capped).
+        curvature_step_max: longest negative-curvature trial (variables' units) when no constraint
+            bounds it.
+        curvature_backtracks: halvings of each curvature-step trial.
         second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
     """
@@ -135,7 +160,9 @@ class MinMaxSettings:
     modify_schur: bool = True
     min_curvature_length: float = 0.0
     multiplier_safeguard: float = 0.0
-    escape_multipliers: str = "product"
+    escape_multipliers: Literal["product", "barrier", "keep", "bounded"] = "product"
+    curvature_step_max: float = 10.0
+    curvature_backtracks: int = 14
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -150,6 +177,8 @@ class MinMaxSettings:
             raise InvalidParameterError("need eps_growth > 1 and 0 < eps_shrink < 1")
         if not 0.0 < self.fraction_to_boundary < 1.0:
             raise InvalidParameterError("fraction_to_boundary must be in (0, 1)")
+        if self.escape_multipliers not in ("product", "barrier", "keep", "bounded"):
+            raise InvalidParameterError(f"unknown escape_multipliers {self.escape_multipliers!r}")
         if self.mu_schedule not in ("predictor", "monotone"):
             raise InvalidParameterError(f"unknown mu_schedule {self.mu_schedule!r}")
 
@@ -710,7 +739,7 @@ class MinMaxProblem:
         candidates: list[tuple[FloatArray, float]] = [(newton_dir, 1.0)]
         for sgn in senses:
             t_nc = boundary(sgn * qt)
-            length = min(tau * t_nc, 1e3) if math.isfinite(t_nc) else 1e3
+            length = min(tau * t_nc, st.curvature_step_max) if math.isfinite(t_nc) else st.curvature_step_max
             candidates.append((sgn * qt, length))
         best: tuple[float, FloatArray, FloatArray, float] | None = None
         for d, length in candidates:
@@ -719,7 +748,7 @@ class MinMaxProblem:
             full = np.zeros_like(v)
             full[nu:] = alpha * d
             alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)
-            for _ in range(min(st.max_backtracks, 30) + 1):
+            for _ in range(min(st.max_backtracks, st.curvature_backtracks) + 1):
                 trial = v.copy()
                 trial[nu:] += alpha * d
                 val = merit(trial)

@@ -10,9 +10,17 @@ eliminated by forward simulation (the condensed formulation), so the min player 
 and the max player 4N + 4 + 2 (L + K) + 2 (70 variables in all for N = 2, L = 8, K = 10).
 
 Per step: warm start by shifting the previous solution one step; on failure, restarts from a cold
-start built from the measurements and then from random starts, within ``SolverOptions.time_budget_s``
-and ``max_attempts``; if no attempt converges, the previous plan's next input u*_{k|k-1} (the
+start built from the measurements, then from a start with bang-bang future accelerations (away from
+the nearer aircraft), then from random starts, within ``SolverOptions.time_budget_s`` and
+``max_attempts``; every attempt but the last possible one is capped at
+``MpcMheTuning.attempt_iterations`` (converging attempts need 15-60 iterations, so a failing one does
+not burn the budget); if no attempt converges, the previous plan's next input u*_{k|k-1} (the
 paper's rule, status FALLBACK), or the measured roll when there is no previous plan (FAILED).
+
+With Table 1's lambda_d = 10, J_k is convex in the early future target accelerations wherever the
+bounds of D are inactive (the curvature of the summed g there exceeds 2 lambda_d), so the max
+player's local maxima lie on the boundary of D (mostly on the speed bound); many steps then have no
+local saddle that the solver reaches (see planner-bench and ``MpcMheProblem(future_lambda_d=)``).
 
 Numerical conditioning (not changing the problem): positions are expressed relative to the target's
 measured position at k - L and headings are unwrapped over the window and re-referenced to the
