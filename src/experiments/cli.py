@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -174,7 +175,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     options = _options(args, (args.seed,), 1, args.planner)
     plans = plan_runs([DEMO_CASE], (args.seed,), (args.planner,))
-    print(f"demo: 2 aircraft ({options.airframe}) track a {DEMO_CASE.title.lower()}; "
+    print(f"demo: 2 aircraft ({options.airframe}), the case of the paper's Figures 1-3: {DEMO_CASE.title}; "
           f"{options.warmup_s:g} s warm-up + {options.steady_s:g} s, lockstep over loopback UDP",
           file=sys.stderr)
     outcomes, wall = run_experiments(plans, options, args.out, show_progress=not args.quiet)
@@ -207,8 +208,14 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _terminate(signum: int, frame: object) -> None:
+    # SIGTERM ends a run like Ctrl-C: the cancellation stops every child process on its way out
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.command == "reproduce":
             return _reproduce(args)
@@ -221,6 +228,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("experiments: interrupted; child processes were stopped", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -54,3 +54,17 @@ def test_daemon_accepts_our_config(case: CaseSpec, planner: str, tmp_path: Path)
     assert config.engagement.evasive_target is (case.scenario == "evasive")
     assert config.recorder.run_log == str(paths.run_log)
     assert daemon_argv(["gcs"], paths.daemon_config, RunOptions())[:2] == ["gcs", "run"]
+
+
+def test_a_users_drive_log_is_replayed(tmp_path: Path) -> None:
+    gpx = tmp_path / "drive.gpx"
+    gpx.write_text('<?xml version="1.0"?><gpx version="1.1"><trk><trkseg>'
+                   '<trkpt lat="35.7185" lon="-120.7623"><time>2020-01-01T00:00:00Z</time></trkpt>'
+                   '<trkpt lat="35.7186" lon="-120.7623"><time>2020-01-01T00:00:05Z</time></trkpt>'
+                   '</trkseg></trk></gpx>')
+    options = RunOptions(target_log=gpx)
+    argv = emulator_argv(["autopilot-sim"], CaseSpec("log", 6.0), options, 1, CasePaths(tmp_path), 40002)
+    config = autopilot_cli.config_from_args(autopilot_cli.build_parser().parse_args(argv[1:]))
+    assert config.target.log_path == gpx
+    with pytest.raises(ValueError, match=r"csv or \.gpx"):
+        RunOptions(target_log=tmp_path / "drive.txt")
