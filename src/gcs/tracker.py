@@ -8,6 +8,7 @@ requests, commands, events); nothing here touches a socket, a clock or the plann
 
 from __future__ import annotations
 
+import collections
 import enum
 import itertools
 import math
@@ -47,6 +48,10 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: ticks of telemetry averaged into each aircraft's planner altitude before planning starts, when the
+#: altitudes are not configured.
+MIN_HEIGHT_SAMPLES = 10
 
 
 class TickClock:
@@ -203,6 +208,10 @@ class TrackerCore:
         self.session: _Session | None = None
         #: aircraft left out of the current plan because their telemetry was too old at the tick.
         self.stale: set[int] = set()
+        #: heights above the detections' ground plane, one per tick per aircraft (planner altitudes
+        #: when none are configured) and the altitude each aircraft was last planned with [m].
+        self._height_samples: dict[int, collections.deque[float]] = {}
+        self.altitudes_m: dict[int, float] = {}
         self.mqtt_detections: dict[int, Detection] = {}
         p = config.planner
         self.noise = GeolocationNoise(p.sigma_position_m, p.sigma_altitude_m, math.radians(p.sigma_euler_deg))
@@ -341,7 +350,7 @@ class TrackerCore:
                 return (values[0],) * len(sysids)
             return tuple(values[i] for i in idx)
 
-        altitudes = pick(p.altitudes_m, [max(5.0, round(heights[s], 1)) for s in sysids])
+        altitudes = pick(p.altitudes_m, [max(5.0, heights[s]) for s in sysids])
         return TrackingParams(
             airspeeds_mps=pick(p.airspeeds_mps, [15.0] * len(sysids)),
             altitudes_m=altitudes,
@@ -352,6 +361,20 @@ class TrackerCore:
             future_horizon=p.future_horizon,
             noise=self.noise,
         )
+
+    def _altitude_estimate(self, sysid: int) -> float:
+        """The planner altitude h_j of an aircraft when none is configured: the mean height above the
+        ground plane over the last ticks (one GPS sample is off by metres), rounded to 1 m and kept
+        until the mean moves by more than 3 m, so restarts reuse the same compiled planner (the
+        altitudes are constants of the compiled problem)."""
+        samples = self._height_samples.get(sysid)
+        if not samples:
+            return self.altitudes_m.get(sysid, 40.0)
+        mean = float(np.mean(samples))
+        old = self.altitudes_m.get(sysid)
+        if old is None or abs(mean - old) > 3.0:
+            self.altitudes_m[sysid] = float(round(mean))
+        return self.altitudes_m[sysid]
 
     def full_team_spec(self) -> PlannerSpec:
         """The planner spec for every configured aircraft (altitudes from config, else Table 1)."""
@@ -443,12 +466,17 @@ class TrackerCore:
         if not active:
             self.session = None
             return tick
+        for s in active:
+            _, up = self._uav_paper_state(vehicles[s], None)
+            samples = self._height_samples.setdefault(s, collections.deque(maxlen=60))
+            samples.append(up - (self._ground_up(candidates[s]) if s in candidates else 0.0))
+        if len(self.config.planner.altitudes_m) == 0 and any(
+            len(self._height_samples[s]) < MIN_HEIGHT_SAMPLES for s in active
+        ):
+            return tick  # altitudes from telemetry: average a few ticks first (GPS height is noisy)
         session = self.session
         if session is None or session.sysids != active or k != session.last_k + 1:
-            heights = {}
-            for s in active:
-                _, up = self._uav_paper_state(vehicles[s], None)
-                heights[s] = up - (self._ground_up(candidates[s]) if s in candidates else 0.0)
+            heights = {s: self._altitude_estimate(s) for s in active}
             spec = PlannerSpec(self.config.planner.kind, self._params_for(active, heights), self.options)
             if session is not None:
                 events.append(

@@ -301,11 +301,15 @@ class Rig:
                 finally:
                     for w in waits:
                         w.cancel()
-                assert not task.done(), "the daemon stopped during the run"
+                if task.done():  # surface the daemon's own error, if any
+                    await task
+                    raise AssertionError("the daemon stopped during the run")
             finally:
-                await self.emu.stop()
-                daemon.request_stop()
-                await asyncio.wait_for(task, 10)
+                try:
+                    await asyncio.wait_for(self.emu.stop(), 10)
+                finally:
+                    daemon.request_stop()
+                    await asyncio.wait_for(task, 10)
         return RunResult(
             read_jsonl(self.tmp_path / "run.jsonl"),
             read_jsonl(self.tmp_path / "truth.jsonl"),
