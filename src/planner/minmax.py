@@ -134,6 +134,8 @@ class MinMaxSettings:
         curvature_step_max: longest negative-curvature trial (variables' units) when no constraint
             bounds it.
         curvature_backtracks: halvings of each curvature-step trial.
+        max_player_first: when ||grad_z L|| exceeds this times ||grad_u L|| (0 = off), the step moves
+            z only (Newton on the max player's barrier problem, u fixed).
         second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
     """
@@ -163,6 +165,7 @@ class MinMaxSettings:
     escape_multipliers: Literal["product", "barrier", "keep", "bounded"] = "product"
     curvature_step_max: float = 10.0
     curvature_backtracks: int = 14
+    max_player_first: float = 0.0
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -584,7 +587,16 @@ class MinMaxProblem:
                 rhs = np.empty((nu + nz, 2))
                 rhs[:, 0] = -g
                 rhs[:, 1] = 0.0
-            sol = self._backsolve(factors, w_mat, rhs)
+            gz_norm = float(np.max(np.abs(grad_l[nu:]))) if nz else 0.0
+            gu_norm = float(np.max(np.abs(grad_l[:nu]))) if nu else 0.0
+            if (st.max_player_first > 0.0 and nz and factors[0] is not None
+                    and gz_norm > st.max_player_first * max(gu_norm, st.gradient_tolerance)):
+                # the max player is far from its best response: a z-only Newton step (u fixed)
+                lz_f = factors[0]
+                sol = np.zeros((nu + nz, 2))
+                sol[nu:] = -_trsolve(lz_f, _trsolve(lz_f, rhs[nu:]), trans=1)
+            else:
+                sol = self._backsolve(factors, w_mat, rhs)
             dv0, dv1 = sol[:, 0], sol[:, 1]
             jdv0 = jac @ dv0
             if m and st.mu_schedule == "predictor":

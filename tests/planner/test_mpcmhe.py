@@ -188,3 +188,28 @@ def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) 
     # MHE target-position error comparable to the fused measurement noise
     assert np.mean(est_err) < 1.3 * np.mean(noise)
     assert math.isfinite(float(np.mean(est_err)))
+
+
+def test_future_lambda_d_changes_only_the_future_acceleration_weight() -> None:
+    from planner.mpcmhe import MpcMheTuning
+
+    params = TrackingParams()
+    tun = MpcMheTuning(compile="none")
+    base = MpcMheProblem(params, tun)
+    heavy = MpcMheProblem(params, tun, future_lambda_d=40.0)
+    rng = np.random.default_rng(7)
+    big_l = params.past_horizon
+    for _ in range(3):
+        u = rng.normal(size=base.n_u) * 0.3
+        z = rng.normal(size=base.n_z)
+        p = rng.normal(size=base.n_p)
+        d = z[params.state_dim: params.state_dim + base.n_d].reshape(-1, 2)
+        expected = -(40.0 - params.lambda_d) * float(np.sum(d[big_l:] ** 2))
+        _, j0 = base.trajectory(u, z, p)
+        _, j1 = heavy.trajectory(u, z, p)
+        assert j1 - j0 == pytest.approx(expected, rel=1e-9, abs=1e-9)
+        scale = tun.objective_scale
+        assert heavy.solver.objective(u, z, p) - base.solver.objective(u, z, p) == pytest.approx(
+            scale * expected, rel=1e-9, abs=1e-9)
+    with pytest.raises(ValueError, match="future_lambda_d"):
+        MpcMheProblem(params, tun, future_lambda_d=-1.0)
