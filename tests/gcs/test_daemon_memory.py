@@ -14,6 +14,7 @@ from gcs_testkit import GUIDED, LOITER, FakePlanner, ScriptedAircraft
 from gcs.config import GcsConfig
 from gcs.daemon import Daemon
 from gcs.planning import PlannerSpec
+from gcs.tracker import MIN_HEIGHT_SAMPLES
 from mavlink_io import (
     Address,
     DatagramTransport,
@@ -102,7 +103,7 @@ class Harness:
     async def engage(self) -> list[dict[str, Any]]:
         """Run ticks until both aircraft are commanded."""
         records = []
-        for _ in range(20):
+        for _ in range(30):
             records.append(await self.tick())
             if records[-1]["commanded_sysids"] == [1, 2]:
                 return records
@@ -117,6 +118,11 @@ async def harness() -> AsyncIterator[Harness]:
 
 async def test_warm_up_then_guided_then_roll_setpoints(harness: Harness) -> None:
     records = await harness.engage()
+    # no altitudes configured: the first ticks average the aircraft heights (no planning yet)
+    assert [r["status"] for r in records[: MIN_HEIGHT_SAMPLES - 1]] == ["no_measurement"] * (
+        MIN_HEIGHT_SAMPLES - 1
+    )
+    records = records[MIN_HEIGHT_SAMPLES - 1 :]
     statuses = [r["status"] for r in records]
     assert statuses[:8] == ["warming_up"] * 8, statuses
     assert statuses[8] == "converged", statuses
@@ -252,3 +258,31 @@ async def test_signing_required_refuses_unsigned_injector() -> None:
         assert h.daemon.stats()["codec"]["signature_rejected"] >= 1
         assert h.daemon.core.authority[1].value == "controlled"
         assert rec["commanded_sysids"] == [1, 2]
+
+
+async def test_a_silent_aircraft_does_not_hold_the_tick_clock() -> None:
+    """Aircraft 2 goes silent but is not yet declared lost (link timeout 5 s wall): ticks still come
+    for aircraft 1, after the tick wait (wall), planned without the silent aircraft once its state is
+    older than safety.max_state_age_s."""
+    overrides = {"link": {"link_timeout_s": 5.0}, "engagement": {"tick_wait_s": 0.1}}
+    async with Harness(overrides=overrides) as h:
+        await h.engage()
+        records = []
+        for _ in range(4):
+            k = h.k
+            h.k += 1
+            a1 = h.aircraft[1]
+            a1.advance(1.0)
+            a1.emit(k * 1000, TARGET)
+            while True:  # each tick arrives within the tick wait, not after the 5 s link timeout
+                record = await asyncio.wait_for(h.ticks.get(), 1.0)
+                if record["k"] == k:
+                    break
+            records.append(record)
+        assert [r["k"] for r in records] == list(range(records[0]["k"], records[0]["k"] + 4))
+        assert records[0]["sysids"] == [1, 2]  # 1 s old: still within max_state_age_s
+        assert all(r["sysids"] == [1] for r in records[1:])
+        assert any(
+            e["what"].startswith("aircraft telemetry stale") and e["sysid"] == 2 for e in h.daemon.events
+        )
+        assert not any(e["what"] == "aircraft link lost" for e in h.daemon.events)

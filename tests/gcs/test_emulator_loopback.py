@@ -38,8 +38,16 @@ async def run_closed_loop(
     config = GcsConfig().with_overrides(
         {
             "link": {"listen": (f"127.0.0.1:{port}",)},
-            "planner": {"kind": planner, "worker": "thread", "altitudes_m": (40.0, 45.0)},
+            # the min-max solver in a process (as deployed): in a thread it shares the GIL with the
+            # event loop parsing telemetry, which stretches its solves (see the report)
+            "planner": {
+                "kind": planner,
+                "worker": "process" if planner == "minmax" else "thread",
+                "altitudes_m": (40.0, 45.0),
+            },
             "recorder": {"run_log": str(run_log), "tlog": str(tmp_path / "run.tlog")},
+            # after a disengagement the aircraft loiter and stop holding the lockstep clock
+            "safety": {"disengage_mode": "loiter"},
         }
     )
     daemon = Daemon(config)
@@ -73,6 +81,8 @@ async def run_closed_loop(
         "7.5",
         "--target-heading-deg",
         "90",
+        "--lockstep-timeout",
+        "0.5",
         "--log-level",
         "WARNING",
     )
@@ -86,7 +96,17 @@ async def run_closed_loop(
     return read_jsonl(run_log), read_jsonl(truth_log)
 
 
-@pytest.mark.parametrize("planner", ["standoff"])  # minmax: see report (too slow in lockstep yet)
+MINMAX_NOT_YET = (
+    "min-max solver convergence in closed loop is not yet reliable (b3dd42e: ~70 % of steps converged "
+    "here, runs of 4+ FALLBACKs at the 0.5 s budget, then the 5-failure disengagement); the daemon's "
+    "input to MpcMhe.step is checked in test_planner_feed.py"
+)
+
+
+@pytest.mark.parametrize(
+    "planner",
+    ["standoff", pytest.param("minmax", marks=pytest.mark.xfail(strict=False, reason=MINMAX_NOT_YET))],
+)
 async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, planner: str) -> None:
     run, truth = await run_closed_loop(tmp_path, planner, 120.0)
     ticks = [r for r in run if r["kind"] == "tick"]
