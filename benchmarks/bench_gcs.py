@@ -219,7 +219,7 @@ def cpu(planner: str, seconds: float) -> None:
             daemon.wait(20)
         records = [json.loads(line) for line in (Path(tmp) / "run.jsonl").read_text().splitlines()]
         in_window = count_in_window(Path(tmp) / "run.tlog", epoch0, epoch1)
-    stats = [r for r in records if r.get("what") == "daemon stopped"][0]["stats"]
+    stats = next(r for r in records if r.get("what") == "daemon stopped")["stats"]
     ticks = [r for r in records if r["kind"] == "tick"]
     commanded = sum(1 for t in ticks if t["commanded_sysids"] == [1, 2, 3])
     worker_cpu = sum(w1.get(c, 0.0) - w0.get(c, 0.0) for c in w1)
@@ -229,7 +229,8 @@ def cpu(planner: str, seconds: float) -> None:
     rates = ", ".join(f"{k} {v / wall:.1f}/s" for k, v in sorted(in_window.items()))
     print(f"    received in the window (tlog): {rates}")
     print(
-        f"    messages in (whole run): {stats['codec']['messages_in']}, ticks {len(ticks)}, commanded {commanded}"
+        f"    messages in (whole run): {stats['codec']['messages_in']}, ticks {len(ticks)}, "
+        f"commanded {commanded}"
     )
 
 

@@ -37,6 +37,9 @@ services:
       - "--run-log=/data/run.jsonl"
       - "--tlog=/data/run.tlog"
       - "--recorder-log-json=true"
+      # the emulator's altitudes: with them configured every planner (full team and the teams left
+      # after a loss) is built at start-up, not on the tick path
+      - "--planner-altitudes-m=40,45"
     depends_on:
       - mosquitto
     volumes:

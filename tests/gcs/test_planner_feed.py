@@ -97,7 +97,7 @@ async def test_daemon_feeds_the_planner_what_the_measurement_model_produces(tmp_
         assert float(err @ np.linalg.solve(cov_sim, err)) < 25.0  # chi^2(2) far tail
         cov_ratio.append(np.trace(m.target_covariance_m2) / np.trace(cov_sim))
         wd, vd = np.linalg.eigh(m.target_covariance_m2)
-        ws, vs = np.linalg.eigh(cov_sim)
+        _, vs = np.linalg.eigh(cov_sim)
         if wd[1] > 2.0 * wd[0]:  # elongated: the long axes must agree (East-North order, not N-E)
             axis_err.append(math.degrees(math.acos(min(1.0, abs(float(vd[:, 1] @ vs[:, 1]))))))
         # the applied input: the command of the previous tick when the daemon commanded then, else
