@@ -193,3 +193,23 @@ class FakePlanner:
             first_attempt_converged=True,
             solve_time_s=0.001,
         )
+
+
+class EnvProbePlanner(FakePlanner):
+    """Reports, through ``iterations``, the OPENBLAS_NUM_THREADS its process was STARTED with (from
+    /proc/self/environ, which later os.environ changes do not touch: numpy reads it at import, before
+    any initializer could set it), -1 when unset."""
+
+    def step(self, m: Measurement) -> PlanResult:
+        from pathlib import Path
+
+        start_env = dict(
+            item.split("=", 1) for item in Path("/proc/self/environ").read_text().split("\0") if "=" in item
+        )
+        value = start_env.get("OPENBLAS_NUM_THREADS")
+        return PlanResult(PlanStatus.WARMING_UP, None, iterations=-1 if value is None else int(value))
+
+
+def env_probe_factory(spec: object) -> EnvProbePlanner:
+    """Module-level (picklable) factory for the process worker."""
+    return EnvProbePlanner(2)

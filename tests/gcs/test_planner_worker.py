@@ -1,0 +1,23 @@
+"""The planner worker process gets single-threaded BLAS before numpy is imported in it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gcs_testkit import env_probe_factory
+
+from gcs.planning import SINGLE_THREAD_ENV, PlannerSpec, PlannerWorker
+from planner import Measurement, SolverOptions, TrackingParams
+
+
+async def test_process_worker_runs_with_single_threaded_blas(monkeypatch: pytest.MonkeyPatch) -> None:
+    for var in SINGLE_THREAD_ENV:
+        monkeypatch.delenv(var, raising=False)  # as when the daemon is used as a library
+    worker = PlannerWorker(env_probe_factory, "process")  # type: ignore[arg-type]
+    try:
+        spec = PlannerSpec("minmax", TrackingParams.for_aircraft(2), SolverOptions())
+        m = Measurement(np.zeros((2, 4)), np.zeros(2), np.zeros(2))
+        result = await worker.step(spec, m)
+    finally:
+        worker.close()
+    assert result.iterations == 1
