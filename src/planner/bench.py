@@ -7,9 +7,12 @@ d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and so
 machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
 
 Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--json PATH] [--lambda-d X]
-[--lambda-d-future X]``. ``--lambda-d`` replaces Table 1's lambda_d = 10 everywhere in eq. (10);
-``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1} differently (both are
-deviations from the paper, for comparison; the default is Table 1).
+[--lambda-d-future X] [--compare-lambda-d X]``. ``--lambda-d`` replaces Table 1's lambda_d = 10
+everywhere in eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1}
+differently (both are deviations from the paper, for comparison; the default is Table 1).
+``--compare-lambda-d X`` prints Table 1's figures and then those with lambda_d = X (the JSON then has
+a "comparison" entry): with 10, 30, 40, 45, 50, 60 and 100 tried, 50 is the smallest with
+which >= 99 % of the steps converged in all nine cases (see the planner's report).
 
 Iteration counts do not depend on the machine's load, wall-clock times do: the load average is
 printed and stored with the figures.
@@ -148,6 +151,40 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
     }
 
 
+def _run_table(params: TrackingParams, future_lambda_d: float | None, names: list[str], steps: int, seed: int,
+               options: SolverOptions, table2: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
+    """Build the problem, run the cases, print one table; return the JSON summary of the run."""
+    t0 = time.perf_counter()
+    problem = MpcMheProblem(params, future_lambda_d=future_lambda_d)
+    build_s = time.perf_counter() - t0
+    load0 = os.getloadavg()
+    ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
+    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), {steps} steps/case "
+          f"({WARMUP_STEPS} warm-up), build {build_s:.1f} s, compiled={problem.solver.compiled}, "
+          f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
+    header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
+              f"{'1st%':>7}{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
+    print(header)
+    results = []
+    for name in names:
+        r = run_case(name, steps, params, options, problem, seed=seed)
+        results.append(r)
+        scen, wind = CASES[name]
+        paper = table2[scen][str(round(math.hypot(*wind)))]
+        print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
+              f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
+              f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
+              f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
+              f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
+              f"     {r['mean_wind_err_mps']:5.2f}",
+              flush=True)
+    load1 = os.getloadavg()
+    print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": steps, "build_s": build_s,
+            "load_average_start": list(load0), "load_average_end": list(load1),
+            "time_budget_s": options.time_budget_s, "results": results}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="planner-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ",".join(CASES))
@@ -156,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lambda-d", type=float, default=None, help="override lambda_d (default: Table 1)")
     ap.add_argument("--lambda-d-future", type=float, default=None,
                     help="weight of the future accelerations only (default: lambda_d)")
+    ap.add_argument("--compare-lambda-d", type=float, default=None,
+                    help="after the main table, run the cases again with this lambda_d (e.g. 50, the "
+                         "smallest value found to converge >= 99 %% of steps) and print a second table")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
@@ -170,38 +210,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.lambda_d is not None:
         params = replace(params, lambda_d=args.lambda_d)
     options = SolverOptions(seed=args.seed)
-    t0 = time.perf_counter()
-    problem = MpcMheProblem(params, future_lambda_d=args.lambda_d_future)
-    build_s = time.perf_counter() - t0
     table2, source = _table2()
-    load0 = os.getloadavg()
-    ldf = args.lambda_d_future if args.lambda_d_future is not None else params.lambda_d
-    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), {args.steps} steps/case "
-          f"({WARMUP_STEPS} warm-up), build {build_s:.1f} s, compiled={problem.solver.compiled}, "
-          f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     print(f"paper's Table 2 from {source}")
-    header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
-              f"{'1st%':>7}{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
-    print(header)
-    results = []
-    for name in names:
-        r = run_case(name, args.steps, params, options, problem, seed=args.seed)
-        results.append(r)
-        scen, wind = CASES[name]
-        paper = table2[scen][str(round(math.hypot(*wind)))]
-        print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
-              f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
-              f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
-              f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
-              f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
-              f"     {r['mean_wind_err_mps']:5.2f}",
-              flush=True)
-    load1 = os.getloadavg()
-    print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    summary = _run_table(params, args.lambda_d_future, names, args.steps, args.seed, options, table2)
+    summary["paper_table2_source"] = source
+    if args.compare_lambda_d is not None:
+        print(f"\ncomparison (a deviation from Table 1): lambda_d = {args.compare_lambda_d}")
+        summary["comparison"] = _run_table(replace(params, lambda_d=args.compare_lambda_d), None, names,
+                                           args.steps, args.seed, options, table2)
     if args.json is not None:
-        summary = {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": args.steps,
-                   "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
-                   "time_budget_s": options.time_budget_s, "paper_table2_source": source, "results": results}
         args.json.write_text(json.dumps(summary, indent=2))
     return 0
 

@@ -160,7 +160,9 @@ def test_thread_safety(problem: MpcMheProblem) -> None:
 @pytest.mark.slow
 def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) -> None:
     params = problem.params
-    ctl = MpcMhe(params, problem=problem)
+    # iteration-bound, not wall-clock-bound (the outcome must not depend on the machine's load): the
+    # budget is far above what max_attempts x max_iterations take
+    ctl = MpcMhe(params, SolverOptions(time_budget_s=30.0), problem=problem)
     sim = _sim(params, wind=(3.0, 0.0), seed=1)
     u = sim.truth_state[3:8:4]
     dists, winds, est_err, noise = [], [], [], []
