@@ -98,13 +98,16 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
     u = sim.truth_state[3: 4 * n: 4].copy()
     times, iters, first, conv, est_err, noise, wind_err = [], [], [], [], [], [], []
     conv_iters: list[int] = []
+    cpu_times: list[float] = []
     attempts_list: list[int] = []
     statuses: dict[str, int] = {}
     for k in range(steps):
         y = sim.measure()
         t0 = time.perf_counter()
+        c0 = time.process_time()
         res = ctl.step(y)
         dt = time.perf_counter() - t0
+        dc = time.process_time() - c0
         accel = None
         if res.roll_commands_rad is not None:
             u = res.roll_commands_rad
@@ -113,6 +116,7 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
         if k >= WARMUP_STEPS:
             statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
             times.append(dt * 1e3)
+            cpu_times.append(dc * 1e3)
             iters.append(res.iterations)
             attempts_list.append(res.attempts)
             if res.status is PlanStatus.CONVERGED:
@@ -142,6 +146,10 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
         "mean_attempts": float(np.mean(attempts_list)) if attempts_list else 0.0,
         "ms_per_iteration": float(t.sum() / max(1, int(np.sum(iters)))) if iters else float("nan"),
         "over_budget_steps": int(np.sum(t > 1e3 * options.time_budget_s)),
+        # CPU time of the process per step: a wall-clock max far above the CPU max means the process
+        # was descheduled (shared machine), not that the solver ignored its deadline
+        "max_cpu_ms": float(np.max(cpu_times)) if cpu_times else float("nan"),
+        "mean_cpu_ms": float(np.mean(cpu_times)) if cpu_times else float("nan"),
         "first_attempt_pct": 100.0 * float(np.mean(first)) if first else 0.0,
         "converged_pct": 100.0 * float(np.mean(conv)) if conv else 0.0,
         "mean_est_err_m": float(np.mean(est_err)) if est_err else float("nan"),
