@@ -17,7 +17,8 @@ from gcs.planning import PlannerSpec
 from mavlink_io import dialect
 from planner import Planner
 
-pytestmark = pytest.mark.slow
+# a run is bounded by Rig.wall_limit_s; the timeout turns any hang into a failure, not a stuck suite
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def tlog_messages(path: Path, types: list[str]) -> list[tuple[float, Any]]:
@@ -74,13 +75,14 @@ async def test_positive_mavlink_roll_turns_right_and_the_planner_sees_psi_decrea
 
 async def test_px4_profile_prestreams_then_offboard(tmp_path: Path) -> None:
     """PX4: attitude + thrust setpoints streamed > 2 Hz for > 1 s before DO_SET_MODE(1, 6, 0), then
-    OFFBOARD held (no COM_OF_LOSS_T failsafe). Free run at 10x real time, not lockstep: in lockstep the
+    OFFBOARD held (no COM_OF_LOSS_T failsafe). Free run at 5x real time (faster, a loaded machine's
+    stalls become > 1 s gaps of vehicle time and trip the 1 s failsafe), not lockstep: in lockstep the
     emulator applies input received between ticks at the next tick, so an aircraft in Hold sees the
     pre-stream as 1 Hz bursts and refuses OFFBOARD (reported to the emulator's owner)."""
     rig = Rig(
         tmp_path,
-        duration_s=50.0,
-        real_time_factor=10.0,
+        duration_s=36.0,
+        real_time_factor=5.0,
         daemon_overrides={"engagement": {"profile": "px4"}},
         emulator_options={"profile": "px4", "lockstep": False},
     )
@@ -110,9 +112,9 @@ async def test_px4_profile_prestreams_then_offboard(tmp_path: Path) -> None:
         assert {m.type_mask for m in sps} == {7}  # attitude + thrust, body rates ignored
         assert {round(m.thrust, 3) for m in sps} == {0.55}
         # the emulated PX4 accepted OFFBOARD (its own pre-stream check) and stayed in it
-        modes = [r["mode"] for r in result.truth_aircraft(sysid) if r["t_s"] >= 20.0]
+        modes = [r["mode"] for r in result.truth_aircraft(sysid) if r["t_s"] >= 16.0]
         assert set(modes) == {"OFFBOARD"}
         assert result.emulator.world.slots[sysid - 1].modes.offboard_failsafes == 0
-    engaged = [t for t in result.ticks if t["t_s"] >= 20.0]
+    engaged = [t for t in result.ticks if t["t_s"] >= 16.0]
     assert engaged
     assert all(t["commanded_sysids"] == [1, 2] for t in engaged)

@@ -26,7 +26,8 @@ from emulator_kit import (
 from gcs.frames import quaternion_from_euler
 from mavlink_io import MavlinkCodec, SigningConfig, dialect
 
-pytestmark = pytest.mark.slow
+# a run is bounded by Rig.wall_limit_s; the timeout turns any hang into a failure, not a stuck suite
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 ROLL_LIMIT = math.radians(35.0) + 1e-9
 GUIDED, LOITER = 15, 12

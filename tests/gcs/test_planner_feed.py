@@ -18,7 +18,8 @@ from planner import Measurement, Planner, PlanResult
 from planner.baselines import StandoffPlanner
 from planner.simulation import TruthSimulation
 
-pytestmark = pytest.mark.slow
+# a run is bounded by Rig.wall_limit_s; the timeout turns any hang into a failure, not a stuck suite
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 class RecordingPlanner:
