@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -63,6 +64,16 @@ def _rtf(text: str) -> float | None:
     return value
 
 
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
 def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--out", type=Path, default=Path(out_default), help="output folder (default: %(default)s)")
     p.add_argument("--airframe", choices=AIRFRAMES, default="6dof", help="emulated airframe (default: 6dof)")
@@ -77,6 +88,9 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--rtf", type=_rtf, default=RunOptions().real_time_factor, metavar="X|max",
                    help="cap on simulated seconds per wall second; lockstep also waits for the daemon "
                         "(default: %(default)s)")
+    p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
+                   help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
+                        "50; the paper's Table 1 uses 10)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -113,7 +127,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
     return RunOptions(
         warmup_s=args.warmup_s, steady_s=args.steady_s, airframe=args.airframe, planner=planner,
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
-        case_timeout_s=args.case_timeout, jobs=jobs,
+        case_timeout_s=args.case_timeout, jobs=jobs, lambda_d=args.lambda_d,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -129,6 +143,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "airframe": options.airframe,
         "lockstep": str(options.lockstep),
         "planners": ", ".join(planners),
+        "min-max lambda_d": "daemon default (50)" if options.lambda_d is None else f"{options.lambda_d:g}",
         "seeds": ", ".join(map(str, options.seeds)),
         "recorded drive": drive,
         "runs": str(n_runs),

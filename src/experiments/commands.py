@@ -133,6 +133,8 @@ def daemon_config(
     if roll_time_constant_s is not None and math.isfinite(roll_time_constant_s) and roll_time_constant_s > 0:
         # the paper's alpha_phi is identified from the aircraft (paper_tables.json notes)
         planner["roll_bandwidth_per_s"] = 1.0 / roll_time_constant_s
+    if options.lambda_d is not None:
+        planner["lambda_d"] = options.lambda_d
     return {
         "link": {"listen": [f"127.0.0.1:{gcs_port}"]},
         "engagement": {

@@ -113,6 +113,8 @@ class RunOptions:
         altitudes_m: altitude of each aircraft above the ground (Table 1: 40, 45 m).
         case_timeout_s: wall-clock bound of one case (emulator and daemon together) [s].
         jobs: cases run at the same time.
+        lambda_d: the min-max planner's target-acceleration weight of eq. (10) (None: the daemon's
+            default, 50; Table 1's value is 10, see gcs.config.PlannerConfig.lambda_d).
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
     """
 
@@ -131,6 +133,7 @@ class RunOptions:
     altitudes_m: tuple[float, ...] = (40.0, 45.0)
     case_timeout_s: float = 900.0
     jobs: int = 2
+    lambda_d: float | None = None
     daemon_extra_args: tuple[str, ...] = field(default=())
     emulator_extra_args: tuple[str, ...] = field(default=())
 

@@ -173,8 +173,17 @@ class PlannerConfig:
         sample_period_s: T_s, the control tick on vehicle time [s].
         airspeeds_mps: s_j per aircraft; empty = 15 m/s each (Table 1); one value = same for all.
         altitudes_m: h_j above the ground per aircraft; empty = from telemetry at the first tick.
-        roll_bandwidth_per_s: alpha_phi of eq. (2) [1/s], the same for all aircraft.
+        roll_bandwidth_per_s: alpha_phi of eq. (2) [1/s], the same for all aircraft. The default is
+            1 / 0.46 s, the roll time constant identified from the bundled emulator's step response
+            (``autopilot_sim.ROLL_TIME_CONSTANT_S``); identify your own aircraft's and set it.
         max_roll_deg: u_bar [deg], also the hard clamp on every command sent.
+        beta1, beta2: weights of the stage cost g(x), eq. (9) (Table 1).
+        lambda_u, lambda_n: weights of eq. (10) (Table 1).
+        lambda_d: target-acceleration weight of eq. (10). Default 50, not Table 1's 10: with 10 the
+            max player's problem is not concave where the target's constraints are inactive and only
+            about half of the steps reach a genuine local min-max point (the rest fall back to the
+            previous plan); 50 is the smallest value measured to converge on >= 99 % of steps
+            (``planner-bench --compare-lambda-d 50``). Set 10 to fly the paper's weights.
         past_horizon, future_horizon: L and K.
         max_iterations, max_attempts, time_budget_s, seed: solver options.
         sigma_position_m, sigma_altitude_m, sigma_euler_deg: geolocation noise of eq. (6).
@@ -186,8 +195,13 @@ class PlannerConfig:
     sample_period_s: float = 1.0
     airspeeds_mps: tuple[float, ...] = ()
     altitudes_m: tuple[float, ...] = ()
-    roll_bandwidth_per_s: float = 2.0
+    roll_bandwidth_per_s: float = 1.0 / 0.46
     max_roll_deg: float = 35.0
+    beta1: float = 0.04
+    beta2: float = 0.002
+    lambda_u: float = 5.0
+    lambda_d: float = 50.0
+    lambda_n: float = 40.0
     past_horizon: int = 8
     future_horizon: int = 10
     max_iterations: int = 140
@@ -207,6 +221,8 @@ class PlannerConfig:
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")
         _check(self.roll_bandwidth_per_s > 0.0, "planner.roll_bandwidth_per_s must be > 0")
         _check(0.0 < self.max_roll_deg < 89.0, "planner.max_roll_deg must be in (0, 89)")
+        for name in ("beta1", "beta2", "lambda_u", "lambda_d", "lambda_n"):
+            _check(getattr(self, name) > 0.0, f"planner.{name} must be > 0")
         _check(self.past_horizon >= 1 and self.future_horizon >= 1, "planner horizons must be >= 1")
         _check(self.max_iterations >= 1 and self.max_attempts >= 1, "planner iterations/attempts >= 1")
         _check(0.0 < self.time_budget_s < self.sample_period_s, "planner.time_budget_s must be in (0, T_s)")

@@ -80,3 +80,21 @@ def test_cli_reports_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "planner.kind" in capsys.readouterr().err
     assert main(["config", "--planner", "standoff"]) == 0
     assert '"kind": "standoff"' in capsys.readouterr().out
+
+
+def test_cost_weights_reach_the_planner_params() -> None:
+    """lambda_d defaults to the project's 50 (Table 1 has 10, which converges on about half of the
+    steps); a flag sets the paper's value, and every weight ends up in the planner's TrackingParams."""
+    from gcs.tracker import TrackerCore
+
+    assert GcsConfig().planner.lambda_d == 50.0
+    c = config_from_args(
+        build_parser().parse_args(["run", "--planner-lambda-d", "10", "--planner-beta1", "0.05"])
+    )
+    assert (c.planner.lambda_d, c.planner.beta1) == (10.0, 0.05)
+    params = TrackerCore(c)._params_for((1, 2), {1: 40.0, 2: 45.0})
+    assert (params.lambda_d, params.beta1, params.beta2, params.lambda_u, params.lambda_n) == (
+        10.0, 0.05, 0.002, 5.0, 40.0,
+    )
+    with pytest.raises(ConfigError, match="lambda_d"):
+        config_from_args(build_parser().parse_args(["run", "--planner-lambda-d", "0"]))
