@@ -96,16 +96,11 @@ async def run_closed_loop(
     return read_jsonl(run_log), read_jsonl(truth_log)
 
 
-MINMAX_NOT_YET = (
-    "min-max solver convergence in closed loop is not yet reliable (b3dd42e: ~70 % of steps converged "
-    "here, runs of 4+ FALLBACKs at the 0.5 s budget, then the 5-failure disengagement); the daemon's "
-    "input to MpcMhe.step is checked in test_planner_feed.py"
-)
 
 
 @pytest.mark.parametrize(
     "planner",
-    ["standoff", pytest.param("minmax", marks=pytest.mark.xfail(strict=False, reason=MINMAX_NOT_YET))],
+    ["standoff", "minmax"],
 )
 async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, planner: str) -> None:
     run, truth = await run_closed_loop(tmp_path, planner, 120.0)
@@ -116,7 +111,7 @@ async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, pla
     assert len(engaged) >= 90
     target = {round(r["t_s"], 3): r for r in truth if r["kind"] == "target"}
     aircraft = {(round(r["t_s"], 3), r["sysid"]): r for r in truth if r["kind"] == "aircraft"}
-    errors, sigmas, distances = [], [], []
+    errors, sigmas, distances, estimate_errors = [], [], [], []
     for t in engaged:
         key = round(t["t_s"], 3)
         if key not in target or t["fused_target_en_m"] is None:
@@ -125,6 +120,9 @@ async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, pla
         fused = np.array(t["fused_target_en_m"])
         errors.append(float(np.hypot(fused[0] - tgt["east_m"], fused[1] - tgt["north_m"])))
         sigmas.append(math.sqrt(np.trace(np.array(t["fused_cov_en_m2"]))))
+        if t["target_estimate_en_m"] is not None:
+            est = np.array(t["target_estimate_en_m"])
+            estimate_errors.append(float(np.hypot(est[0] - tgt["east_m"], est[1] - tgt["north_m"])))
         for s in (1, 2):
             a = aircraft.get((key, s))
             if a is not None:
@@ -135,6 +133,11 @@ async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, pla
     # the fused measurement error is of the order of its own predicted standard deviation
     rms = math.sqrt(float(np.mean(np.square(errors))))
     assert rms < 2.5 * float(np.median(sigmas)), (rms, float(np.median(sigmas)))
+    # the planner's own target estimate (MHE, or the baseline's Kalman filter) is at least as good as
+    # the fused measurement it is built from, within a margin
+    assert len(estimate_errors) >= 80
+    assert float(np.mean(estimate_errors)) < 1.2 * float(np.mean(errors)), (
+        float(np.mean(estimate_errors)), float(np.mean(errors)))
     # every command respected the roll limit
     limit = math.radians(35.0) + 1e-9
     assert all(abs(u) <= limit for t in engaged for u in (t["roll_cmd_mav_rad"] or []))
