@@ -232,13 +232,16 @@ def compiled_cache_dir() -> Path:
 
 
 _COMPILE_LOCK = threading.Lock()
+_DEFAULT_CFLAGS = "-Og"
 
 
 def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function] | None:
     """Generate C for ``functions``, compile to a shared library (cached by source hash), load them.
 
-    Compiler flags come from $PLANNER_CFLAGS (default "-O0": the generated functions are one long
-    straight-line block; -O1 runs ~25 % faster but takes ~10x longer to compile).
+    Compiler flags come from $PLANNER_CFLAGS (default "-Og": the generated functions are one long
+    straight-line block; for the 70-variable MPC/MHE, -Og evaluates ~3x faster than -O0 (38 vs 121 us)
+    and compiles in ~25 s (-O0 ~10 s, -O1 ~80 s) on the 2-core machine. IEEE semantics are the same at
+    every level (no -ffast-math), so the results do not depend on the flag).
 
     Returns None if no C compiler is available or compilation fails (the caller keeps SX functions).
     """
@@ -252,7 +255,7 @@ def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Funct
         cg.generate(tmp + os.sep)
         src = Path(tmp) / f"{name}.c"
         source = src.read_bytes()
-        flags = os.environ.get("PLANNER_CFLAGS", "-O0").split()
+        flags = os.environ.get("PLANNER_CFLAGS", _DEFAULT_CFLAGS).split()
         key = source + str(getattr(ca, "__version__", "")).encode() + " ".join(flags).encode()
         digest = hashlib.sha256(key).hexdigest()[:20]
         cache = compiled_cache_dir()
@@ -316,11 +319,28 @@ def _chol(a: FloatArray) -> FloatArray | None:
     return c  # type: ignore[no-any-return]
 
 
+def _chol_inplace(a: FloatArray) -> FloatArray | None:
+    """Like :func:`_chol` but factors a Fortran-ordered buffer in place (no copy) and leaves the strict
+    upper triangle as it was (only :func:`_trsolve`, which reads the lower triangle, uses the factor)."""
+    c, info = lapack.dpotrf(a, lower=1, clean=0, overwrite_a=1)
+    if info != 0:
+        return None
+    return c  # type: ignore[no-any-return]
+
+
 def _trsolve(lower: FloatArray, b: FloatArray, trans: int = 0) -> FloatArray:
     x, info = lapack.dtrtrs(lower, b, lower=1, trans=trans)
     if info != 0:
         raise np.linalg.LinAlgError("singular triangular factor")
     return x  # type: ignore[no-any-return]
+
+
+def _ratio(x: FloatArray, dx: FloatArray) -> float:
+    """min over dx_i < 0 of -x_i / dx_i (inf if no dx_i < 0): the boundary of x + alpha dx >= 0."""
+    neg = dx < 0.0
+    if not neg.any():
+        return math.inf
+    return float((-x[neg] / dx[neg]).min())
 
 
 class MinMaxProblem:
@@ -374,6 +394,7 @@ class MinMaxProblem:
             hess_l = ca.hessian(lagrangian, v)[0]
             grad_f = ca.gradient(objective, v)
             jac = ca.jacobian(big_f, v) if m else ca.SX(0, v.numel())
+            jac_rows, jac_cols = (np.asarray(a, dtype=np.intp) for a in jac.sparsity().get_triplet())
             kkt = ca.Function(
                 f"{name}_kkt",
                 [v, lam, p],
@@ -387,6 +408,7 @@ class MinMaxProblem:
         except Exception as exc:  # casadi raises RuntimeError/TypeError with its own messages
             raise SolverBuildError(f"could not build the min-max functions: {exc}") from exc
         self._sign = sign
+        self._init_structure(jac_rows, jac_cols, m)
         self.compiled = False
         if compile in ("c", "auto"):
             out = _compile_functions([kkt, cons], name)
@@ -402,6 +424,48 @@ class MinMaxProblem:
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
         self._schur_nc: FloatArray | None = None
+
+    def _init_structure(self, jac_rows: NDArray[np.intp], jac_cols: NDArray[np.intp], m: int) -> None:
+        """Sparsity of J used by the condensed matrix and preallocated factorisation buffers.
+
+        Rows of J with one structural non-zero (simple bounds, e.g. all Fu rows of the MPC/MHE and the
+        box rows of D) contribute only to the diagonal of J^T S diag(lam/F) J; the other rows span a
+        column range [c0, c1) (for the MPC/MHE: the target's velocity, d and w), where their product
+        is formed densely. Zero entries of J then add no exact zeros, so W differs from the dense
+        product only by the order of the summation (round-off).
+        """
+        n = self.n_u + self.n_z
+        counts = np.bincount(jac_rows, minlength=m) if m else np.zeros(0, dtype=np.intp)
+        single = counts[jac_rows] == 1
+        self._jd_rows = jac_rows[single]
+        self._jd_cols = jac_cols[single]
+        multi_rows = np.flatnonzero(counts > 1)
+        self._jm_rows = multi_rows
+        if multi_rows.size:
+            cols = jac_cols[np.isin(jac_rows, multi_rows)]
+            self._jm_span = (int(cols.min()), int(cols.max()) + 1)
+        else:
+            self._jm_span = (0, 0)
+        self._n_v = n
+        self._w_buf = np.zeros((n, n))
+        self._lz_buf = np.zeros((self.n_z, self.n_z), order="F")
+        self._zz_buf = np.zeros((self.n_z, self.n_z), order="F")
+        self._ls_buf = np.zeros((self.n_u, self.n_u), order="F")
+
+    def _condensed(self, hess: FloatArray, jac: FloatArray, sd: FloatArray) -> FloatArray:
+        """W = hess L - J^T diag(sd) J with sd = S lam / F, using the structure of J (see
+        :meth:`_init_structure`). Returns a preallocated buffer (overwritten by the next call)."""
+        w_mat = self._w_buf
+        np.copyto(w_mat, hess)
+        if self._jd_rows.size:
+            vals = jac[self._jd_rows, self._jd_cols]
+            diag = np.bincount(self._jd_cols, weights=(vals * sd[self._jd_rows]) * vals, minlength=self._n_v)
+            w_mat.flat[:: self._n_v + 1] -= diag
+        if self._jm_rows.size:
+            c0, c1 = self._jm_span
+            jm = jac[self._jm_rows, c0:c1]
+            w_mat[c0:c1, c0:c1] -= (jm.T * sd[self._jm_rows]) @ jm
+        return w_mat
 
     # -- evaluation helpers ---------------------------------------------------------------------
 
@@ -626,6 +690,9 @@ class MinMaxProblem:
                 dv = dv + sgn * st.min_curvature_length * np.concatenate([du, dz_nc])
             jdv = jac @ dv if m else np.zeros(0)
             dlam = mu * inv_f - lam - dscale * jdv
+            # F(v + dv) for the final dv when already evaluated (reused by the curved-step rule and
+            # the first backtracking trial instead of evaluating it again)
+            f_full: FloatArray | None = None
             if m and st.second_order_corrections:
                 # second-order correction for curved constraints: with q = F(v + dv) - F - J dv the
                 # complementarity row lam (F + J dv + q) + F dlam = mu gives W dv_c = J^T S (lam/F) q
@@ -633,24 +700,27 @@ class MinMaxProblem:
                 # instead of along its tangent.
                 for _ in range(st.second_order_corrections):
                     f1 = self._cons(v + dv, p)[0]
-                    if not np.all(np.isfinite(f1)):
+                    if not np.isfinite(f1).all():
+                        f_full = f1.copy()
                         break
                     q = f1 - big_f - jdv
                     q = np.where(q < -0.1 * big_f, q, 0.0)
-                    if not np.any(q):
+                    if not q.any():
+                        f_full = f1.copy()
                         break
                     corr = self._backsolve(factors, w_mat, (jac.T @ (sign * dscale * q)).reshape(-1, 1))[:, 0]
                     dv = dv + corr
                     jdv = jac @ dv
                     dlam = mu * inv_f - lam - dscale * (jdv + q)
             if m and st.separate_dual_step:
-                alpha = self._max_step(big_f, jdv, lam, np.zeros(m), st.fraction_to_boundary)
-                alpha_dual = self._max_step(big_f, np.zeros(m), lam, dlam, st.fraction_to_boundary)
+                alpha = self._max_step(big_f, jdv, lam, None, st.fraction_to_boundary)
+                alpha_dual = self._max_step(big_f, None, lam, dlam, st.fraction_to_boundary)
             else:
                 alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
                 alpha_dual = -1.0
             if m:
-                alpha = min(alpha, self._curved_step(v, dv, big_f, jdv, p, st.fraction_to_boundary))
+                a_curved, f_full = self._curved_step(v, dv, big_f, jdv, p, st.fraction_to_boundary, f_full)
+                alpha = min(alpha, a_curved)
             # backtrack on the true constraints
             ok = False
             for _ in range(st.max_backtracks + 1):
@@ -658,8 +728,9 @@ class MinMaxProblem:
                 if m == 0:
                     ok = True
                     break
-                f_new = self._cons(v_new, p)[0]
-                if np.all(f_new > 0.0) and np.all(np.isfinite(f_new)):
+                # v + 1.0 * dv is v + dv exactly, where F is known
+                f_new = f_full if alpha == 1.0 and f_full is not None else self._cons(v_new, p)[0]
+                if (f_new > 0.0).all() and np.isfinite(f_new).all():
                     ok = True
                     break
                 alpha *= 0.5
@@ -690,9 +761,10 @@ class MinMaxProblem:
     def _zz_wrong(self, w_mat: FloatArray, tol: float) -> bool:
         """True if W_zz + tol I is not negative definite (the max player's inertia is wrong)."""
         nu = self.n_u
-        a = -w_mat[nu:, nu:]
-        a = a + tol * np.eye(self.n_z)
-        return _chol(a) is None
+        a = self._zz_buf
+        np.negative(w_mat[nu:, nu:], out=a)
+        a.flat[:: self.n_z + 1] += tol
+        return _chol_inplace(a) is None
 
     def _curvature_step_z(
         self, v: FloatArray, lam: FloatArray, p: FloatArray, g: FloatArray, big_f: FloatArray,
@@ -759,7 +831,7 @@ class MinMaxProblem:
             alpha = min(length, tau * a_max) if math.isfinite(a_max) else length
             full = np.zeros_like(v)
             full[nu:] = alpha * d
-            alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)
+            alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)[0]
             for _ in range(min(st.max_backtracks, st.curvature_backtracks) + 1):
                 trial = v.copy()
                 trial[nu:] += alpha * d
@@ -873,6 +945,15 @@ class MinMaxProblem:
             history=history,
         )
 
+    def _neg_wzz_factor(self, w_mat: FloatArray, eps_z: float) -> FloatArray | None:
+        """Cholesky factor of -W_zz + eps_z I in a preallocated buffer, or None if not positive definite."""
+        a = self._lz_buf
+        nu = self.n_u
+        np.negative(w_mat[nu:, nu:], out=a)
+        if eps_z:
+            a.flat[:: self.n_z + 1] += eps_z
+        return _chol_inplace(a)
+
     def _factor(
         self, w_mat: FloatArray, eps_u: float, eps_z: float
     ) -> tuple[tuple[FloatArray | None, FloatArray | None, FloatArray | None], None] | tuple[None, str]:
@@ -881,21 +962,19 @@ class MinMaxProblem:
         lz = None
         x = None
         if self.n_z:
-            neg_wzz = -w_mat[nu:, nu:]
-            if eps_z:
-                neg_wzz = neg_wzz + eps_z * np.eye(self.n_z)
-            lz = _chol(neg_wzz)
+            lz = self._neg_wzz_factor(w_mat, eps_z)
             if lz is None:
                 return None, "z"
         if nu:
-            schur = w_mat[:nu, :nu].copy()
+            schur = self._ls_buf
+            np.copyto(schur, w_mat[:nu, :nu])
             if eps_u:
-                schur += eps_u * np.eye(nu)
+                schur.flat[:: nu + 1] += eps_u
             if self.n_z:
                 assert lz is not None
                 x = _trsolve(lz, w_mat[nu:, :nu])
                 schur += x.T @ x
-            ls = _chol(schur)
+            ls = _chol_inplace(schur)
             if ls is None:
                 return None, "u"
             return (lz, x, ls), None
@@ -914,10 +993,7 @@ class MinMaxProblem:
         x = None
         schur = w_mat[:nu, :nu].copy()
         if self.n_z:
-            neg_wzz = -w_mat[nu:, nu:]
-            if eps_z:
-                neg_wzz = neg_wzz + eps_z * np.eye(self.n_z)
-            lz = _chol(neg_wzz)
+            lz = self._neg_wzz_factor(w_mat, eps_z)
             if lz is None:
                 return None
             x = _trsolve(lz, w_mat[nu:, :nu])
@@ -962,21 +1038,25 @@ class MinMaxProblem:
         return out
 
     def _curved_step(self, v: FloatArray, dv: FloatArray, big_f: FloatArray, jdv: FloatArray,
-                     p: FloatArray, tau: float) -> float:
+                     p: FloatArray, tau: float, f1: FloatArray | None = None) -> tuple[float, FloatArray]:
         """Fraction-to-boundary length for curved constraints: tau times the smallest positive root of
-        F + alpha J dv - alpha^2 b, with b = F + J dv - F(v + dv) from one evaluation at the full step.
+        F + alpha J dv - alpha^2 b, with b = F + J dv - F(v + dv) from one evaluation at the full step
+        (``f1`` = F(v + dv) if the caller has it already).
 
         Exact for quadratic constraints (the speed bound of the MPC/MHE is one); for others a good
         first guess that the true-constraint backtracking then checks. A nearly active curved
         constraint otherwise cuts the linearised step by many halvings (the step follows the tangent).
+
+        Returns (length, F(v + dv)) (the latter a copy, for reuse by the caller).
         """
-        f1 = self._cons(v + dv, p)[0]
-        if not np.all(np.isfinite(f1)):
-            return 1.0
+        if f1 is None:
+            f1 = self._cons(v + dv, p)[0].copy()
+        if not np.isfinite(f1).all():
+            return 1.0, f1
         b = big_f + jdv - f1
         curved = b > 1e-14 * (1.0 + np.abs(big_f))
-        if not np.any(curved):
-            return 1.0
+        if not curved.any():
+            return 1.0, f1
         a = jdv[curved]
         bb = b[curved]
         ff = big_f[curved]
@@ -985,17 +1065,16 @@ class MinMaxProblem:
         with np.errstate(divide="ignore", invalid="ignore"):
             roots = np.where(a > 0.0, (a + disc) / (2.0 * bb), 2.0 * ff / (disc - a))
         roots = np.where(np.isfinite(roots) & (roots > 0.0), roots, np.inf)
-        return min(1.0, tau * float(np.min(roots)))
+        return min(1.0, tau * float(roots.min())), f1
 
     @staticmethod
-    def _max_step(big_f: FloatArray, jdv: FloatArray, lam: FloatArray, dlam: FloatArray, tau: float) -> float:
-        """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0."""
+    def _max_step(big_f: FloatArray, jdv: FloatArray | None, lam: FloatArray, dlam: FloatArray | None,
+                  tau: float) -> float:
+        """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0
+        (``jdv`` / ``dlam`` None: that part is not limited)."""
         alpha = 1.0 / tau
-        neg = jdv < 0.0
-        if np.any(neg):
-            alpha = min(alpha, float(np.min(-big_f[neg] / jdv[neg])))
-        neg = dlam < 0.0
-        if np.any(neg):
-            alpha = min(alpha, float(np.min(-lam[neg] / dlam[neg])))
+        if jdv is not None:
+            alpha = min(alpha, _ratio(big_f, jdv))
+        if dlam is not None:
+            alpha = min(alpha, _ratio(lam, dlam))
         return min(1.0, tau * alpha)
-
