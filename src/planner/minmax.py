@@ -460,7 +460,7 @@ class MinMaxProblem:
         if self._jd_rows.size:
             vals = jac[self._jd_rows, self._jd_cols]
             diag = np.bincount(self._jd_cols, weights=(vals * sd[self._jd_rows]) * vals, minlength=self._n_v)
-            w_mat.flat[:: self._n_v + 1] -= diag
+            w_mat.reshape(-1)[:: self._n_v + 1] -= diag
         if self._jm_rows.size:
             c0, c1 = self._jm_span
             jm = jac[self._jm_rows, c0:c1]
@@ -577,7 +577,7 @@ class MinMaxProblem:
                 break
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
             dscale = lam / big_f if m else np.zeros(0)
-            w_mat = hess - (jac.T * (sign * dscale)) @ jac if m else hess
+            w_mat = self._condensed(hess, jac, sign * dscale) if m else hess
             if st.curvature_steps and self.n_z and self.n_fz and self._zz_wrong(w_mat, st.eps_tolerance):
                 if iteration >= st.max_iterations:
                     status = MinMaxStatus.MAX_ITERATIONS

@@ -207,3 +207,21 @@ def test_curved_max_player_constraint_active_at_the_solution() -> None:
     c_ref = np.array([2.0 + 0.1 * u_ref, 1.0])
     assert abs(res.u[0] - u_ref) < 1e-4
     np.testing.assert_allclose(res.z, c_ref / np.linalg.norm(c_ref), atol=1e-4)
+
+
+def test_structured_condensed_matrix_matches_the_dense_product() -> None:
+    # W = hess L - J^T diag(S lam / F) J assembled from J's structure (single-entry rows on the
+    # diagonal, the others densely over their column span) against the plain dense product
+    u, z = ca.SX.sym("u", 3), ca.SX.sym("z", 4)
+    f = ca.sumsqr(u) - ca.sumsqr(z) + u[0] * z[1] * z[2] + ca.sin(u[1]) * z[3]
+    fu = ca.vertcat(1 - u, 1 + u, 2 - u[0] * u[2])
+    fz = ca.vertcat(1 - z, 1 + z, 3 - ca.sumsqr(z[1:3]) - u[1] * z[1], 2 - z[2] * z[3])
+    prob = MinMaxProblem(u, z, f, fu, fz, compile="none")
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        uu, zz = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 4)
+        lam = rng.uniform(0.1, 2.0, prob.n_fu + prob.n_fz)
+        _, _, big_f, jac, hess = prob.derivatives(uu, zz, lam)
+        sd = prob._sign * lam / big_f
+        dense = hess - jac.T @ np.diag(sd) @ jac
+        np.testing.assert_allclose(prob._condensed(hess, jac, sd), dense, rtol=1e-13, atol=1e-13)
