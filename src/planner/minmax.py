@@ -567,12 +567,12 @@ class MinMaxProblem:
             g = out[1].copy()
             big_f = out[2].copy()
             jac = out[3].copy() if m else np.zeros((0, nu + nz))
-            hess = out[4].copy()
+            hess = out[4]  # read only (W is formed in its own buffer) before the next kkt evaluation
             s_lam = sign * lam
             grad_l = g + jac.T @ s_lam
-            grad_norm = float(np.max(np.abs(grad_l))) if grad_l.size else 0.0
-            comp = float(np.max(lam * big_f)) if m else 0.0
-            if not (math.isfinite(grad_norm) and math.isfinite(comp) and np.all(np.isfinite(hess))):
+            grad_norm = float(np.abs(grad_l).max()) if grad_l.size else 0.0
+            comp = float((lam * big_f).max()) if m else 0.0
+            if not (math.isfinite(grad_norm) and math.isfinite(comp) and np.isfinite(hess).all()):
                 status = MinMaxStatus.NON_FINITE
                 break
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
@@ -651,10 +651,9 @@ class MinMaxProblem:
                 rhs = np.empty((nu + nz, 2))
                 rhs[:, 0] = -g
                 rhs[:, 1] = 0.0
-            gz_norm = float(np.max(np.abs(grad_l[nu:]))) if nz else 0.0
-            gu_norm = float(np.max(np.abs(grad_l[:nu]))) if nu else 0.0
             if (st.max_player_first > 0.0 and nz and factors[0] is not None
-                    and gz_norm > st.max_player_first * max(gu_norm, st.gradient_tolerance)):
+                    and float(np.abs(grad_l[nu:]).max()) > st.max_player_first * max(
+                        float(np.abs(grad_l[:nu]).max()) if nu else 0.0, st.gradient_tolerance)):
                 # the max player is far from its best response: a z-only Newton step (u fixed)
                 lz_f = factors[0]
                 sol = np.zeros((nu + nz, 2))
@@ -802,12 +801,12 @@ class MinMaxProblem:
         def boundary(d: FloatArray) -> float:
             jd = jz @ d
             neg = jd < 0.0
-            return float(np.min(-fz[neg] / jd[neg])) if np.any(neg) else math.inf
+            return float((-fz[neg] / jd[neg]).min()) if neg.any() else math.inf
 
         def merit(vv: FloatArray) -> tuple[float, FloatArray] | None:
             out = self._cons(vv, p)
             ff = out[0]
-            if not (np.all(ff > 0.0) and np.all(np.isfinite(ff))):
+            if not ((ff > 0.0).all() and np.isfinite(ff).all()):
                 return None
             return float(out[1][0]) + mu * float(np.sum(np.log(ff[rows]))), ff.copy()
 
