@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.cost import condensed_cost
-from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings
+from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings, _Evaluator
 from planner.models import accel_set_constraints, simulate, stacked_step, wind_constraint
 from planner.params import SolverOptions, TrackingParams
 from planner.types import Measurement, PlanResult, PlanStatus
@@ -137,12 +137,18 @@ class MpcMheProblem:
         scale = self.tuning.objective_scale
         name = f"mpcmhe_n{n}_l{big_l}_k{big_k}"
         self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
-        self._traj = ca.Function("traj", [u, z, p], [ca.horzcat(*states).T, cost])
+        traj = ca.Function("traj", [u, z, p], [ca.densify(ca.horzcat(*states).T), cost])
+        # buffer interface (no DM conversions: ~10x faster than traj(u, z, p)); its buffers are
+        # shared, so calls are serialised (a problem may be shared by several controllers)
+        self._traj = _Evaluator(traj)
+        self._traj_lock = threading.Lock()
 
     def trajectory(self, u: FloatArray, z: FloatArray, p: FloatArray) -> tuple[FloatArray, float]:
         """States x_{k-L}, ..., x_{k+K} ((L+K+1, 4N+4)) and the unscaled J_k at (u, z)."""
-        states, cost = self._traj(u, z, p)
-        return np.asarray(states), float(cost)
+        with self._traj_lock:
+            states, cost = self._traj(np.asarray(u, float).reshape(-1), np.asarray(z, float).reshape(-1),
+                                      np.asarray(p, float).reshape(-1))
+            return states.copy(), float(cost[0])
 
 
 @dataclass(slots=True)
