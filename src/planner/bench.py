@@ -15,7 +15,8 @@ a "comparison" entry): with 10, 30, 40, 45, 50, 60 and 100 tried, 50 is the smal
 which >= 99 % of the steps converged in all nine cases (see the planner's report).
 
 Iteration counts do not depend on the machine's load, wall-clock times do: the load average is
-printed and stored with the figures.
+printed and stored with the figures, beside the mean process CPU time per step ("cpu", ms) and per
+iteration ("cpu/it", ms), which compare runs on the shared machine more fairly.
 """
 
 from __future__ import annotations
@@ -145,6 +146,9 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
         "mean_iterations_converged": float(np.mean(conv_iters)) if conv_iters else float("nan"),
         "mean_attempts": float(np.mean(attempts_list)) if attempts_list else 0.0,
         "ms_per_iteration": float(t.sum() / max(1, int(np.sum(iters)))) if iters else float("nan"),
+        # process CPU time per iteration: the solver's cost, insensitive to descheduling by other load
+        "cpu_ms_per_iteration": (float(np.sum(cpu_times) / max(1, int(np.sum(iters)))) if iters
+                                 else float("nan")),
         "over_budget_steps": int(np.sum(t > 1e3 * options.time_budget_s)),
         # CPU time of the process per step: a wall-clock max far above the CPU max means the process
         # was descheduled (shared machine), not that the solver ignored its deadline
@@ -171,7 +175,8 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
           f"({WARMUP_STEPS} warm-up), build {build_s:.1f} s, compiled={problem.solver.compiled}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
-              f"{'1st%':>7}{'conv%':>7}  | paper min/mean/std/conv%   est_err/noise m  wind_err")
+              f"{'1st%':>7}{'conv%':>7}{'cpu':>7}{'cpu/it':>7}"
+              f"  | paper min/mean/std/conv%   est_err/noise m  wind_err")
     print(header)
     results = []
     for name in names:
@@ -182,6 +187,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
         print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
               f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
               f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
+              f"{r['mean_cpu_ms']:7.1f}{r['cpu_ms_per_iteration']:7.3f}"
               f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
               f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
               f"     {r['mean_wind_err_mps']:5.2f}",

@@ -29,7 +29,8 @@ def test_planner_bench_short_run_writes_json(tmp_path: Path) -> None:
     assert res["case"] == "cv-3"
     assert res["steps"] == 6  # after the 30 warm-up steps
     for key in ("min_ms", "mean_ms", "std_ms", "p95_ms", "max_ms", "mean_iterations", "p95_iterations",
-                "first_attempt_pct", "converged_pct", "mean_attempts", "over_budget_steps", "max_cpu_ms"):
+                "first_attempt_pct", "converged_pct", "mean_attempts", "over_budget_steps", "max_cpu_ms",
+                "cpu_ms_per_iteration"):
         assert math.isfinite(res[key]), key
     assert 0.0 <= res["converged_pct"] <= 100.0
     assert res["min_ms"] <= res["mean_ms"] <= res["max_ms"]
