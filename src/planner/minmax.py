@@ -808,7 +808,7 @@ class MinMaxProblem:
             ff = out[0]
             if not ((ff > 0.0).all() and np.isfinite(ff).all()):
                 return None
-            return float(out[1][0]) + mu * float(np.sum(np.log(ff[rows]))), ff.copy()
+            return float(out[1][0]) + mu * float(np.log(ff[rows]).sum()), ff.copy()
 
         base = merit(v)
         if base is None:
@@ -894,9 +894,9 @@ class MinMaxProblem:
         def merit(vv: FloatArray) -> float | None:
             out = self._cons(vv, p)
             ff = out[0]
-            if not np.all(ff > 0.0):
+            if not (ff > 0.0).all():
                 return None
-            return sense * float(out[1][0]) + mu * float(np.sum(np.log(ff[rows])))
+            return sense * float(out[1][0]) + mu * float(np.log(ff[rows]).sum())
 
         base = merit(v)
         if base is None:
