@@ -34,7 +34,8 @@ def test_orientation_zoh_matches_expm_and_quadrature(speed: float, alpha: float,
     b_o = np.array([0.0, alpha])
     phi_m, gamma = orientation_zoh(speed, alpha, g, ts)
     np.testing.assert_allclose(phi_m, expm(a_o * ts), rtol=1e-12, atol=1e-14)
-    gamma_q = [quad(lambda t, i=i: float((expm(a_o * t) @ b_o)[i]), 0.0, ts, epsabs=1e-13)[0] for i in range(2)]
+    gamma_q = [quad(lambda t, i=i: float((expm(a_o * t) @ b_o)[i]), 0.0, ts, epsabs=1e-13)[0]
+               for i in range(2)]
     np.testing.assert_allclose(gamma, gamma_q, rtol=1e-9, atol=1e-12)
 
 
@@ -95,7 +96,8 @@ def test_stacked_step_symbolic_equals_numeric(n: int) -> None:
     xs, us, ds, ws = ca.SX.sym("x", 4 * n + 4), ca.SX.sym("u", n), ca.SX.sym("d", 2), ca.SX.sym("w", 2)
     fn = ca.Function("f", [xs, us, ds, ws], [stacked_step(xs, us, ds, ws, params)])
     numeric = stacked_step(x, u, d, w, params)
-    assert isinstance(numeric, np.ndarray) and numeric.shape == (4 * n + 4,)
+    assert isinstance(numeric, np.ndarray)
+    assert numeric.shape == (4 * n + 4,)
     np.testing.assert_allclose(np.asarray(fn(x, u, d, w)).ravel(), numeric, rtol=1e-13, atol=1e-12)
     # block structure: each aircraft evolves on its own, the target by eq. (4)
     for j in range(n):
