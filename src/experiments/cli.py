@@ -52,18 +52,6 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
-def _rtf(text: str) -> float | None:
-    if text.lower() == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--rtf takes a number or 'max', got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("--rtf must be > 0")
-    return value
-
-
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -72,6 +60,11 @@ def _positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return value
+
+
+def _rtf(text: str) -> float | None:
+    """A real-time factor: a finite number > 0, or 'max' (None: as fast as possible)."""
+    return None if text.lower() == "max" else _positive(text)
 
 
 def _common(p: argparse.ArgumentParser, out_default: str) -> None:
