@@ -913,7 +913,8 @@ class Emulator:
                 ahead_s = (world.time_us - sim0_us) * 1e-6 / rtf - (time.monotonic() - wall0)
                 if ahead_s > 0.0:
                     with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(self._stop.wait(), timeout=ahead_s)
+                        async with asyncio.timeout(ahead_s):
+                            await self._stop.wait()
                     continue
             await asyncio.sleep(0)
 
@@ -934,7 +935,8 @@ class Emulator:
                     break
                 self._wake.clear()
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), timeout=remaining)
+                    async with asyncio.timeout(remaining):
+                        await self._wake.wait()
         finally:
             self._holding = False
 

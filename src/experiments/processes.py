@@ -85,7 +85,8 @@ class ManagedProcess:
     async def wait(self, timeout_s: float | None = None) -> int:
         """Wait for the child to exit; ProcessTimeoutError after ``timeout_s`` (the child keeps running)."""
         try:
-            return await asyncio.wait_for(self._process.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                return await self._process.wait()
         except TimeoutError:
             spec = self.spec
             raise ProcessTimeoutError(
@@ -121,7 +122,8 @@ class ManagedProcess:
         if self._process.returncode is None:
             self._signal_leader(signal.SIGINT)
             try:
-                await asyncio.wait_for(self._process.wait(), grace_s)
+                async with asyncio.timeout(grace_s):
+                    await self._process.wait()
             except TimeoutError:
                 pass
             except asyncio.CancelledError:
@@ -174,7 +176,8 @@ async def running(spec: ProgramSpec, grace_s: float = 10.0) -> AsyncIterator[Man
                 managed.kill()
                 # reap without blocking forever even if the group ignored SIGKILL (it cannot)
                 with contextlib.suppress(TimeoutError, asyncio.CancelledError):
-                    await asyncio.wait_for(process.wait(), 5.0)
+                    async with asyncio.timeout(5.0):
+                        await process.wait()
 
 
 def argv_to_text(argv: Sequence[str]) -> str:

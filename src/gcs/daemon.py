@@ -494,7 +494,8 @@ class Daemon:
                 return
             self._detection_arrived.clear()
             try:
-                await asyncio.wait_for(self._detection_arrived.wait(), remaining)
+                async with asyncio.timeout(remaining):
+                    await self._detection_arrived.wait()
             except TimeoutError:
                 return
 
@@ -700,7 +701,8 @@ class Daemon:
                 return False
             seen.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(seen.wait(), remaining)
+                async with asyncio.timeout(remaining):
+                    await seen.wait()
 
     def _release_all(self) -> None:
         """Stop every stream; command the configured fall-back mode if any."""

@@ -235,7 +235,8 @@ class MavlinkLink:
                     self.stats.command_retries += 1
                 self.send(msg, sysid)
                 try:
-                    ack = await asyncio.wait_for(fut, timeout_s)
+                    async with asyncio.timeout(timeout_s):
+                        ack = await fut
                 except TimeoutError:
                     continue
                 finally:

@@ -18,11 +18,7 @@ from mavlink_io import dialect
 from planner import Planner
 
 # A run is bounded by Rig.wall_limit_s; the timeout turns any hang into a failure, not a stuck suite.
-# Known defect, not yet found: about one run in ten of these in-process emulator + daemon rigs stalls
-# with the event loop idle (no timer left) at the end of a run; a stalled run is retried, a second
-# stall fails the test. The emulator and the daemon as separate processes (test_emulator_loopback,
-# experiments) have not shown it.
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.flaky(reruns=2)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
 
 
 def tlog_messages(path: Path, types: list[str]) -> list[tuple[float, Any]]:

@@ -27,11 +27,7 @@ from gcs.frames import quaternion_from_euler
 from mavlink_io import MavlinkCodec, SigningConfig, dialect
 
 # A run is bounded by Rig.wall_limit_s; the timeout turns any hang into a failure, not a stuck suite.
-# Known defect, not yet found: about one run in ten of these in-process emulator + daemon rigs stalls
-# with the event loop idle (no timer left) at the end of a run; a stalled run is retried, a second
-# stall fails the test. The emulator and the daemon as separate processes (test_emulator_loopback,
-# experiments) have not shown it.
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.flaky(reruns=2)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
 
 ROLL_LIMIT = math.radians(35.0) + 1e-9
 GUIDED, LOITER = 15, 12
