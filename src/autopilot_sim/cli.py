@@ -9,6 +9,7 @@ Examples::
     autopilot-sim                                   # 2 aircraft, SITL-like ports, real time
     autopilot-sim --wind 0,6,0 --target evasive --lockstep --rtf max --truth-log run/truth.jsonl
     autopilot-sim --aircraft-port 0 --target-port 0 --gcs 127.0.0.1:14551 --duration 60
+    autopilot-sim --boot-offsets 0,37.2                 # aircraft 2 booted 37.2 s before aircraft 1
 """
 
 from __future__ import annotations
@@ -180,6 +181,21 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="correlation time of the navigation error (first-order Gauss-Markov) [s]; 0 = white",
     )
+    g.add_argument(
+        "--boot-offsets",
+        metavar="S1,S2,...",
+        help="each aircraft's boot clock minus the world clock [s], one per aircraft, >= 0, whole ms "
+        "(as if booted that long before the emulator started: every time_boot_ms it sends is on that "
+        "clock); default: all 0 (one clock)",
+    )
+    g.add_argument(
+        "--unix-time-at-start",
+        type=float,
+        default=None,
+        metavar="S",
+        help="GPS/UTC time at world time 0, for SYSTEM_TIME [s since the Unix epoch] "
+        "(default 2026-01-01T00:00:00Z)",
+    )
     g.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -223,6 +239,12 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         raise InvalidConfigError(f"--gcs: {exc}") from exc
     network = NetworkConfig(args.host, args.aircraft_port, args.target_port, gcs)
     lat, lon, alt = _floats(args.origin, 3, "--origin")
+    offsets: tuple[float, ...] = ()
+    if args.boot_offsets is not None:
+        offsets = _floats(args.boot_offsets, args.aircraft, "--boot-offsets")
+    timing: dict[str, float] = {}
+    if args.unix_time_at_start is not None:
+        timing["unix_time_at_start_s"] = args.unix_time_at_start
     return EmulatorConfig(
         n_aircraft=args.aircraft,
         origin=Origin(lat, lon, alt),
@@ -245,6 +267,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         initial_mode=args.initial_mode,
         nav_noise=args.nav_noise,
         nav_noise_tau_s=args.nav_noise_tau_s,
+        boot_offsets_s=offsets,
+        **timing,
         altitudes_m=_floats(
             args.altitudes, len([p for p in args.altitudes.split(",") if p.strip()]), "--altitudes"
         ),

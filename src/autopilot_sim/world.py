@@ -4,8 +4,9 @@ Two layers, as everywhere in this project:
 
 * :class:`World` is the synchronous core. It owns the aircraft (``autopilot_sim.Aircraft``), their
   mode logic, cameras and MAVLink endpoints, the ground target and its endpoint, and the world
-  clock, an integer count of microseconds since the emulator started; every vehicle's
-  ``time_boot_ms`` is that clock in ms. :meth:`World.step` advances everything by one physics step
+  clock, an integer count of microseconds since the emulator started; every aircraft's
+  ``time_boot_ms`` is that clock in ms plus its boot offset (``EmulatorConfig.boot_offsets_s``,
+  default 0: one clock for all, as before). :meth:`World.step` advances everything by one physics step
   (1 / ``physics_rate_hz``, >= 100 Hz) and returns the datagrams' worth of messages due at the new
   instant; :meth:`World.deliver` feeds one received message to the addressed endpoint. No I/O, no
   wall clock: a run is a pure function of the config, the seed and the inputs delivered at each
@@ -21,11 +22,23 @@ GPS_RAW_INT and VFR_HUD, and its camera geolocates with that same pose of the sa
 autopilot's loops and the truth log's true fields use the truth (the log adds the reported pose as
 ``nav_*`` fields).
 
-Lockstep: control ticks are at multiples of ``control_period_s``. Arriving at tick k the world has
+Boot clocks (``EmulatorConfig.boot_offsets_s``): aircraft j's clock reads world time + its offset,
+as if it had booted that long before the emulator started (two SITL instances started seconds
+apart, two real autopilots). Every time stamp it sends is on that clock (ATTITUDE,
+GLOBAL_POSITION_INT, SYSTEM_TIME, GPS_RAW_INT, HOME_POSITION; its camera's detections have no time
+field and come right after its GLOBAL_POSITION_INT of the same instant). SYSTEM_TIME's Unix time is
+the world's one GPS clock. Telemetry streams keep the world's phase (every aircraft samples at the
+same world instants).
+
+Lockstep: control ticks are at multiples of ``control_period_s`` on the *lockstep clock*, the clock
+of aircraft 1 (world time + its boot offset; the world clock itself without offsets), which is also
+the daemon's reference timeline (docs/INTERFACES.md section 2). Arriving at tick k the world has
 already sent the telemetry and detections of that instant; it then holds until every aircraft in
-GUIDED/OFFBOARD has taken a SET_ATTITUDE_TARGET with time_boot_ms >= k Ts 1000 and, if the target is
-evasive and has ever received an input, the target has taken a SET_POSITION_TARGET_LOCAL_NED with
-time_boot_ms >= k Ts 1000, or until ``lockstep_timeout_s`` of wall time passes. To make runs
+GUIDED/OFFBOARD has taken a SET_ATTITUDE_TARGET stamped at or after that instant on its own clock
+(time_boot_ms >= k Ts 1000 + its offset relative to aircraft 1) and, if the target is evasive and has
+ever received an input, the target has taken a SET_POSITION_TARGET_LOCAL_NED with time_boot_ms >= k
+Ts 1000 (the target reports no time: its input is stamped on the lockstep clock), or until
+``lockstep_timeout_s`` of wall time passes. To make runs
 independent of host speed, every message received between ticks is queued and applied at the next
 tick instant (in arrival order), and setpoints older than the latest one taken are dropped.
 """
@@ -53,6 +66,7 @@ from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic, Origin
 from autopilot_sim.mavlink.params import ParameterTable
 from autopilot_sim.mavlink.target import TargetEndpoint
 from autopilot_sim.mavlink.vehicle import (
+    DEFAULT_UNIX_TIME_AT_START_US,
     ID_ATTITUDE,
     ID_GLOBAL_POSITION_INT,
     AircraftEndpoint,
@@ -221,6 +235,10 @@ class EmulatorConfig:
             pose noise itself, independently per frame (the emulator's behaviour before navigation
             noise existed).
         nav_noise_tau_s: correlation time of the navigation error [s] (0 = white).
+        boot_offsets_s: per aircraft (index 0 = sysid 1), its boot clock minus the world clock [s],
+            >= 0 and a whole number of ms (empty: all 0, one clock for all). In lockstep, aircraft
+            1's offset must be a whole number of physics steps (its clock sets the tick instants).
+        unix_time_at_start_s: GPS/UTC time at world time 0 [s since the Unix epoch] (SYSTEM_TIME).
     """
 
     n_aircraft: int = 2
@@ -247,6 +265,8 @@ class EmulatorConfig:
     initial_mode: Literal["loiter", "guided"] = "loiter"
     nav_noise: NavNoiseKind = "paper"
     nav_noise_tau_s: float = 0.3
+    boot_offsets_s: tuple[float, ...] = ()
+    unix_time_at_start_s: float = DEFAULT_UNIX_TIME_AT_START_US * 1e-6
 
     def __post_init__(self) -> None:
         require_finite_fields(self)
@@ -290,6 +310,19 @@ class EmulatorConfig:
         require(0.0 <= self.nav_noise_tau_s <= 3600.0, "navigation noise tau must be in [0, 3600] s")
         if self.signing_passphrase is not None:
             require(len(self.signing_passphrase) > 0, "signing passphrase must not be empty")
+        require(
+            len(self.boot_offsets_s) in (0, self.n_aircraft),
+            f"boot offsets: give one per aircraft ({self.n_aircraft}), got {len(self.boot_offsets_s)}",
+        )
+        for off in self.boot_offsets_s:
+            require(0.0 <= off <= 1e6, f"boot offset {off!r} s outside [0, 1e6] s")
+            require(abs(off * 1e3 - round(off * 1e3)) < 1e-6, f"boot offset {off!r} s is not a whole ms")
+        if self.lockstep and self.boot_offsets_s:
+            require(
+                round(self.boot_offsets_s[0] * 1e6) % self.step_us == 0,
+                "in lockstep, aircraft 1's boot offset must be a whole number of physics steps",
+            )
+        require(0.0 <= self.unix_time_at_start_s <= 4e9, "Unix start time outside [0, 4e9] s")
         if self.target.sysid <= self.n_aircraft:
             raise InvalidConfigError(f"target sysid {self.target.sysid} collides with an aircraft sysid")
 
@@ -302,6 +335,10 @@ class EmulatorConfig:
     @property
     def step_us(self) -> int:
         return round(1e6 / self.physics_rate_hz)
+
+    def boot_offset_us(self, index: int) -> int:
+        """Boot clock minus world clock of aircraft ``index`` (0-based) [us]."""
+        return round(self.boot_offsets_s[index] * 1e6) if self.boot_offsets_s else 0
 
     @property
     def control_period_us(self) -> int:
@@ -437,6 +474,8 @@ class World:
     def __init__(self, config: EmulatorConfig) -> None:
         self.config = config
         self.time_us = 0
+        #: lockstep clock (aircraft 1's boot clock) minus world clock [us]
+        self._lockstep_offset_us = config.boot_offset_us(0)
         self._step_us = config.step_us
         self._control_period_us = config.control_period_us
         self._dt_s = config.step_us * 1e-6
@@ -492,6 +531,8 @@ class World:
                 reject_stale_setpoints=config.lockstep,
                 on_event=functools.partial(self._aircraft_event, sysid),
                 navigation=navigation,
+                boot_offset_us=config.boot_offset_us(i),
+                unix_time_at_start_us=round(config.unix_time_at_start_s * 1e6),
             )
             self.slots.append(
                 _AircraftSlot(
@@ -530,6 +571,7 @@ class World:
                 "control_period_s": c.control_period_s,
                 "nav_noise": c.nav_noise,
                 "nav_noise_tau_s": c.nav_noise_tau_s,
+                "boot_offsets_s": [c.boot_offset_us(i) * 1e-6 for i in range(c.n_aircraft)],
                 "nav_sigmas": {
                     "position_m": SIGMA_POSITION_M,
                     "altitude_m": SIGMA_ALTITUDE_M,
@@ -566,13 +608,18 @@ class World:
     def time_boot_ms(self) -> int:
         return self.time_us // 1000
 
+    @property
+    def lockstep_time_us(self) -> int:
+        """The lockstep clock (aircraft 1's boot clock; the world clock without offsets) [us]."""
+        return self.time_us + self._lockstep_offset_us
+
     def is_tick(self) -> bool:
-        """Whether the clock stands on a control tick."""
-        return self.time_us % self._control_period_us == 0
+        """Whether the clock stands on a control tick (a multiple of Ts on the lockstep clock)."""
+        return self.lockstep_time_us % self._control_period_us == 0
 
     @property
     def tick_index(self) -> int:
-        return self.time_us // self._control_period_us
+        return self.lockstep_time_us // self._control_period_us
 
     def initial_output(self) -> list[WorldOutput]:
         """Messages of instant 0 (call once before the first step)."""
@@ -675,11 +722,12 @@ class World:
 
     def tick_satisfied(self) -> bool:
         """Lockstep: has the GCS answered the current tick (docs/INTERFACES.md section 2)?"""
-        need_ms = self.time_us // 1000
+        need_ms = self.lockstep_time_us // 1000
         for s in self.slots:
             if s.modes.is_externally_steered:
+                # this instant on the aircraft's own clock (what the GCS must have stamped)
                 last = s.endpoint.last_setpoint_time_boot_ms
-                if last is None or last < need_ms:
+                if last is None or last < s.endpoint.boot_time_ms(self.time_us):
                     return False
         te = self.target_endpoint
         return not (
@@ -895,7 +943,7 @@ class Emulator:
         self.wall_start = wall0
         sim0_us = world.time_us
         self._send(world.initial_output())
-        if cfg.lockstep:
+        if cfg.lockstep and world.is_tick():
             await self._hold_at_tick()
         while not self._stop.is_set():
             if end_us is not None and world.time_us >= end_us:

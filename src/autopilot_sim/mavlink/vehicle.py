@@ -7,8 +7,14 @@ It never touches a socket or a clock; the world (``autopilot_sim.world``) owns t
 Wire behaviour (ArduPlane SITL-like unless the PX4 profile is chosen; see docs/INTERFACES.md):
 
 * streams: HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, GPS_RAW_INT 2 Hz, ATTITUDE 10 Hz, GLOBAL_POSITION_INT
-  10 Hz, VFR_HUD 4 Hz, EXTENDED_SYS_STATE 1 Hz; changed per message with MAV_CMD_SET_MESSAGE_INTERVAL
-  (511; -1 disables, 0 restores the default) or per group with REQUEST_DATA_STREAM.
+  10 Hz, VFR_HUD 4 Hz, EXTENDED_SYS_STATE 1 Hz, SYSTEM_TIME off until requested; changed per message
+  with MAV_CMD_SET_MESSAGE_INTERVAL (511; -1 disables, 0 restores the default) or per group with
+  REQUEST_DATA_STREAM.
+* time: every time stamp is the aircraft's own boot clock, the world clock plus ``boot_offset_us``
+  (as an autopilot booted that long before the emulator started): ``time_boot_ms`` of ATTITUDE,
+  GLOBAL_POSITION_INT and SYSTEM_TIME, ``time_usec`` of GPS_RAW_INT and HOME_POSITION. SYSTEM_TIME's
+  ``time_unix_usec`` is the one GPS/UTC clock of the world (``unix_time_at_start_us`` + world time),
+  common to all aircraft, so ``time_unix_usec - 1000 time_boot_ms`` is the aircraft's boot epoch.
 * camera component 100: HEARTBEAT (MAV_TYPE_CAMERA) 1 Hz and CAMERA_TRACKING_GEO_STATUS at the camera
   rate, each right after a GLOBAL_POSITION_INT of the same instant (the world guarantees the order).
 * commands (COMMAND_LONG and COMMAND_INT) are all answered with COMMAND_ACK: ARM_DISARM,
@@ -68,6 +74,10 @@ ID_AUTOPILOT_VERSION = _M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 ID_HOME_POSITION = _M.MAVLINK_MSG_ID_HOME_POSITION
 ID_PROTOCOL_VERSION = 300
 ID_CAMERA_TRACKING_GEO_STATUS = _M.MAVLINK_MSG_ID_CAMERA_TRACKING_GEO_STATUS
+ID_SYSTEM_TIME = _M.MAVLINK_MSG_ID_SYSTEM_TIME
+
+#: GPS/UTC time at world time 0 by default: 2026-01-01T00:00:00Z [us since the Unix epoch].
+DEFAULT_UNIX_TIME_AT_START_US = 1_767_225_600_000_000
 
 #: Default telemetry intervals [us] of the autopilot component (ArduPlane-like rates).
 DEFAULT_STREAM_INTERVALS_US: dict[int, int | None] = {
@@ -78,6 +88,7 @@ DEFAULT_STREAM_INTERVALS_US: dict[int, int | None] = {
     ID_GLOBAL_POSITION_INT: 100_000,
     ID_VFR_HUD: 250_000,
     ID_EXTENDED_SYS_STATE: 1_000_000,
+    ID_SYSTEM_TIME: None,
 }
 
 # REQUEST_DATA_STREAM groups (ArduPilot's SRn_ groups) -> message ids.
@@ -175,6 +186,10 @@ class AircraftEndpoint:
         navigation: the aircraft's navigation error (paper eq. 5); telemetry then reports the noisy
             position, altitude and Euler angles of :meth:`NavigationError.pose` (velocities, rates
             and airspeed stay exact). None reports the truth.
+        boot_offset_us: the aircraft's boot clock minus the world clock [us] (>= 0: it booted that
+            long before the world started); every time stamp it sends is on its boot clock, and
+            ``last_setpoint_time_boot_ms`` too (what the GCS stamped, on this aircraft's clock).
+        unix_time_at_start_us: GPS/UTC time of world time 0 [us] (SYSTEM_TIME).
     """
 
     def __init__(
@@ -189,9 +204,15 @@ class AircraftEndpoint:
         reject_stale_setpoints: bool = False,
         on_event: Callable[[str], None] | None = None,
         navigation: NavigationError | None = None,
+        boot_offset_us: int = 0,
+        unix_time_at_start_us: int = DEFAULT_UNIX_TIME_AT_START_US,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError("sysid must be in 1..255")
+        if boot_offset_us < 0 or unix_time_at_start_us < 0:
+            raise ValueError("boot offset and Unix start time must be >= 0")
+        self.boot_offset_us = boot_offset_us
+        self.unix_time_at_start_us = unix_time_at_start_us
         self.sysid = sysid
         self.profile = profile
         self.modes = modes
@@ -579,8 +600,16 @@ class AircraftEndpoint:
             0.0,
             0.0,
             0.0,
-            now_us,
+            self.boot_time_us(now_us),
         )
+
+    def boot_time_us(self, now_us: int) -> int:
+        """This aircraft's boot clock at world time ``now_us`` [us]."""
+        return now_us + self.boot_offset_us
+
+    def boot_time_ms(self, now_us: int) -> int:
+        """This aircraft's ``time_boot_ms`` at world time ``now_us`` (uint32, wraps after 49.7 days)."""
+        return ((now_us + self.boot_offset_us) // 1000) & 0xFFFFFFFF
 
     def _one_shot(self, msg_id: int, now_us: int, state: AircraftState) -> MavlinkMessage | None:
         if msg_id == ID_AUTOPILOT_VERSION:
@@ -613,12 +642,12 @@ class AircraftEndpoint:
     def build(
         self, msg_id: int, now_us: int, state: AircraftState, pose: NavigationPose | None = None
     ) -> MavlinkMessage:
-        """One telemetry message of ``state`` stamped with the world clock ``now_us``.
+        """One telemetry message of ``state`` at world time ``now_us``, stamped on the boot clock.
 
         Position, altitude, Euler angles and yaw-derived headings come from ``pose`` (default:
         :meth:`reported_pose`); velocities, body rates, airspeed and throttle from ``state``.
         """
-        t_ms = (now_us // 1000) & 0xFFFFFFFF
+        t_ms = self.boot_time_ms(now_us)
         if msg_id == ID_HEARTBEAT:
             return self.heartbeat()
         if msg_id == ID_SYS_STATUS:
@@ -629,6 +658,8 @@ class AircraftEndpoint:
             return _M.MAVLink_extended_sys_state_message(
                 _M.MAV_VTOL_STATE_UNDEFINED, _M.MAV_LANDED_STATE_IN_AIR
             )
+        if msg_id == ID_SYSTEM_TIME:
+            return _M.MAVLink_system_time_message(self.unix_time_at_start_us + now_us, t_ms)
         if pose is None:
             pose = self.reported_pose(state, now_us)
         if msg_id == ID_ATTITUDE:
@@ -657,7 +688,7 @@ class AircraftEndpoint:
         if msg_id == ID_GPS_RAW_INT:
             lat, lon, alt = self.geodetic.to_geodetic(pose.north_m, pose.east_m, pose.down_m)
             return _M.MAVLink_gps_raw_int_message(
-                now_us,
+                self.boot_time_us(now_us),
                 _M.GPS_FIX_TYPE_3D_FIX,
                 _int32(lat * 1e7),
                 _int32(lon * 1e7),
