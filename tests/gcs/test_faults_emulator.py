@@ -99,8 +99,15 @@ async def test_twenty_percent_packet_loss_both_ways(tmp_path: Path) -> None:
     for s in (1, 2):
         assert modes_between(result, s, 15.0, 50.0) == {"GUIDED"}
     assert max(distances_to_target(result, 15.0, 50.0)) < 200.0
-    # lost setpoints are repeated on the wall clock, so lockstep almost never waits for its timeout
-    assert result.emulator.lockstep_timeouts <= 3, result.emulator.lockstep_timeouts
+    # lost setpoints are repeated on the wall clock, so once engaged lockstep almost never waits for its
+    # timeout (without the repeats about a third of the ticks would: 1 - 0.8^2 of them lose a setpoint).
+    # Engagement over this link costs 1-4 timeouts at ticks 12-15 (a lost mode HEARTBEAT or ACK delays
+    # the first setpoints while the aircraft, already in GUIDED, holds the clock): 16 runs measured.
+    held = [int(e["what"].rsplit(" ", 1)[1]) for e in result.emulator_events()
+            if e["what"].startswith("lockstep timeout at tick")]
+    assert len(held) == result.emulator.lockstep_timeouts
+    assert sum(k >= 20 for k in held) <= 1, held
+    assert len(held) <= 6, held
     assert_common_safety(result)
 
 
