@@ -803,12 +803,17 @@ class MinMaxProblem:
             neg = jd < 0.0
             return float((-fz[neg] / jd[neg]).min()) if neg.any() else math.inf
 
+        def merit_of(ff: FloatArray, fval: float) -> float | None:
+            # strictly feasible and finite: min > 0 fails on nan too, max < inf catches inf
+            if not (ff.min() > 0.0 and ff.max() < math.inf):
+                return None
+            return fval + mu * float(np.log(ff[rows]).sum())
+
         def merit(vv: FloatArray) -> tuple[float, FloatArray] | None:
             out = self._cons(vv, p)
-            ff = out[0]
-            if not ((ff > 0.0).all() and np.isfinite(ff).all()):
-                return None
-            return float(out[1][0]) + mu * float(np.log(ff[rows]).sum()), ff.copy()
+            val = merit_of(out[0], float(out[1][0]))
+            # the evaluator's buffer is overwritten by the next call: callers copy what they keep
+            return None if val is None else (val, out[0])
 
         base = merit(v)
         if base is None:
@@ -830,14 +835,24 @@ class MinMaxProblem:
             alpha = min(length, tau * a_max) if math.isfinite(a_max) else length
             full = np.zeros_like(v)
             full[nu:] = alpha * d
-            alpha *= self._curved_step(v, full, big_f, jac @ full, p, tau)[0]
-            for _ in range(min(st.max_backtracks, st.curvature_backtracks) + 1):
+            # F and f at the full trial point: for the curved-step rule and, when that rule does not
+            # shorten the step, for the first trial below (the same point, not evaluated twice)
+            out_full = self._cons(v + full, p)
+            f_full = out_full[0].copy()
+            fval_full = float(out_full[1][0])
+            shrink = self._curved_step(v, full, big_f, jac @ full, p, tau, f_full)[0]
+            alpha *= shrink
+            for k in range(min(st.max_backtracks, st.curvature_backtracks) + 1):
                 trial = v.copy()
                 trial[nu:] += alpha * d
-                val = merit(trial)
+                if k == 0 and shrink == 1.0:
+                    m_full = merit_of(f_full, fval_full)
+                    val = None if m_full is None else (m_full, f_full)
+                else:
+                    val = merit(trial)
                 if val is not None and val[0] > base[0]:
                     if best is None or val[0] > best[0]:
-                        best = (val[0], trial, val[1], alpha)
+                        best = (val[0], trial, val[1].copy(), alpha)
                     break
                 alpha *= 0.5
         if best is None:
@@ -1056,15 +1071,21 @@ class MinMaxProblem:
         curved = b > 1e-14 * (1.0 + np.abs(big_f))
         if not curved.any():
             return 1.0, f1
-        a = jdv[curved]
-        bb = b[curved]
-        ff = big_f[curved]
-        disc = np.sqrt(a * a + 4.0 * bb * ff)
-        # positive root of bb t^2 - a t - ff = 0, written to avoid cancellation
-        with np.errstate(divide="ignore", invalid="ignore"):
-            roots = np.where(a > 0.0, (a + disc) / (2.0 * bb), 2.0 * ff / (disc - a))
-        roots = np.where(np.isfinite(roots) & (roots > 0.0), roots, np.inf)
-        return min(1.0, tau * float(roots.min())), f1
+        # positive root of bb t^2 - a t - ff = 0, written to avoid cancellation (a handful of curved
+        # rows: a scalar loop is cheaper than numpy's per-call overhead and its error-state context)
+        t_min = math.inf
+        for a, bb, ff in zip(jdv[curved].tolist(), b[curved].tolist(), big_f[curved].tolist(), strict=True):
+            disc = a * a + 4.0 * bb * ff
+            if not disc >= 0.0 or disc == math.inf:
+                continue
+            disc = math.sqrt(disc)
+            den = 2.0 * bb if a > 0.0 else disc - a
+            if den == 0.0:
+                continue
+            root = (a + disc) / den if a > 0.0 else 2.0 * ff / den
+            if 0.0 < root < t_min:
+                t_min = root
+        return min(1.0, tau * t_min), f1
 
     @staticmethod
     def _max_step(big_f: FloatArray, jdv: FloatArray | None, lam: FloatArray, dlam: FloatArray | None,
