@@ -6,6 +6,11 @@ Tasks (all named): ``rx-<i>`` per endpoint, ``gcs-heartbeat``, ``link-monitor``,
 ``stop-watch``, and short-lived ``streams-<sysid>`` / ``take-control-<sysid>`` / ``release-<sysid>``.
 SIGINT/SIGTERM (or :meth:`Daemon.request_stop`) stop the setpoints first, then cancel the tasks,
 flush the logs and close the sockets; the aircraft return to their own loiter when setpoints stop.
+
+Time: each aircraft's times are on its own boot clock; :class:`gcs.clock_sync.ClockSync` estimates
+their offsets against the reference timeline (the first configured aircraft's clock), on which ticks
+are detected, staleness and detection ages are judged and the run log's ``t_s`` is written; each
+setpoint is stamped with its tick's instant on the receiving aircraft's own clock.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
@@ -29,7 +35,7 @@ from gcs.recorder import RunLog, TlogWriter
 from gcs.safety import Authority, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
-from gcs.vehicle import CAMERA_COMPONENT, VehicleState, reduce
+from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
 from mavlink_io import (
     Address,
     DatagramTransport,
@@ -78,6 +84,7 @@ class Daemon:
         self.vehicles: dict[int, VehicleState] = {s: VehicleState(s) for s in self.sysids}
         self.target_heard_s = -float("inf")
         self.clock = TickClock(config.planner.sample_period_s, config.engagement.tick_wait_s)
+        self.clocks = ClockSync(self.sysids, reboot_jump_ms=REBOOT_JUMP_MS)
         self._clock_timer: asyncio.TimerHandle | None = None
         self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
@@ -91,7 +98,9 @@ class Daemon:
         self._stop = asyncio.Event()
         # ticks wait in order with a snapshot of the vehicle states at their instant, so a slow solve
         # does not break the consecutive-sample window of the estimator (bounded: drop the oldest)
-        self._ticks: asyncio.Queue[tuple[int, int, float, dict[int, VehicleState]]] = asyncio.Queue(maxsize=8)
+        self._ticks: asyncio.Queue[tuple[int, int, float, dict[int, VehicleState], str]] = asyncio.Queue(
+            maxsize=8
+        )
         self._detection_arrived = asyncio.Event()
         self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
         self._connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
@@ -146,6 +155,14 @@ class Daemon:
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
             "ticks_dropped": self.ticks_dropped,
             "setpoints_sent": self.setpoints_sent,
+            "clock": {
+                "offsets_ms": self.clocks.offsets(),
+                "sources": {s: self.clocks.source(s) for s in self.sysids},
+                "reboots": {s: self.clocks.reboots(s) for s in self.sysids},
+                "ignored_times": self.clocks.ignored,
+                "ticks_by_telemetry": self.clock.by_telemetry,
+                "ticks_by_wall": self.clock.by_wall,
+            },
         }
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -286,8 +303,17 @@ class Daemon:
 
     # -- events and records ----------------------------------------------------------------------
     def _vehicle_time_s(self) -> float | None:
-        times = [t for t in (v.time_boot_ms for v in self.vehicles.values()) if t is not None]
+        """The latest telemetry time on the reference timeline [s]."""
+        times = [
+            t
+            for t in (self.clocks.to_reference(s, v.time_boot_ms) for s, v in self.vehicles.items())
+            if t is not None
+        ]
         return max(times) * 1e-3 if times else None
+
+    def _clock_events(self, events: list[ClockEvent]) -> None:
+        for ev in events:
+            self._event(Event(ev.level, ev.what, ev.extra))
 
     def _event(self, ev: Event) -> None:
         record = {
@@ -359,7 +385,14 @@ class Daemon:
             if ev is not None:
                 self._event(ev)
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+            field = vs.attitude if kind == "ATTITUDE" else vs.position
+            if field is not None and field is not (old.attitude if kind == "ATTITUDE" else old.position):
+                self._clock_events(self.clocks.observe_telemetry(sysid, field.time_boot_ms, now))
             self._on_telemetry(sysid, vs, now)
+        elif kind == "SYSTEM_TIME" and component == 1:
+            self._clock_events(
+                self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
+            )
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
         t = vs.time_boot_ms
@@ -375,8 +408,9 @@ class Daemon:
             return
         timeout = self.config.link.link_timeout_s
         live = [v for v in self.vehicles.values() if v.connected(now, timeout)]
-        times = [t for t in (telemetry_time_ms(v) for v in live) if t is not None]
-        latest = [t for t in (v.time_boot_ms for v in live) if t is not None]
+        ref = self.clocks.to_reference
+        times = [t for t in (ref(v.sysid, telemetry_time_ms(v)) for v in live) if t is not None]
+        latest = [t for t in (ref(v.sysid, v.time_boot_ms) for v in live) if t is not None]
         k = self.clock.update(times, now, latest)
         if k is None:
             pending = self.clock.pending_since_s
@@ -391,7 +425,7 @@ class Daemon:
         if self._ticks.full():
             self._ticks.get_nowait()
             self.ticks_dropped += 1
-        self._ticks.put_nowait((k, t_ms, now, dict(self.vehicles)))
+        self._ticks.put_nowait((k, t_ms, now, dict(self.vehicles), self.clock.last_trigger))
 
     def _on_clock_timer(self) -> None:
         self._clock_timer = None
@@ -411,7 +445,9 @@ class Daemon:
                     self._send_setpoint(s, cmd[0], cmd[1])
 
     async def _request_streams(self, sysid: int) -> None:
-        """SET_MESSAGE_INTERVAL for each message we use, then HOME_POSITION until it arrives.
+        """SET_MESSAGE_INTERVAL for each message we use, then HOME_POSITION until it arrives, then
+        SYSTEM_TIME at 1 Hz (GPS time: the exact boot-clock offset, see gcs.clock_sync; asked last so
+        that nothing waits for it, and refused or unanswered it only leaves the telemetry method).
 
         Each request stands alone (a lost ACK for one must not cancel the others) and the HOME request
         is repeated (bounded) because the origin, and so every tick, waits for it."""
@@ -431,7 +467,7 @@ class Daemon:
                 log.warning("system %d: stream request failed: %s", sysid, exc)
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
-                return
+                break
             try:
                 await self.link.command_long(
                     sysid,
@@ -443,6 +479,16 @@ class Daemon:
             except CommandError as exc:
                 log.warning("system %d: HOME_POSITION request failed: %s", sysid, exc)
             await asyncio.sleep(0.5)
+        try:
+            await self.link.command_long(
+                sysid,
+                dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6),
+                timeout_s=lc.command_timeout_s,
+                retries=lc.command_retries,
+            )
+        except CommandError as exc:
+            log.info("system %d: SYSTEM_TIME stream request failed: %s", sysid, exc)
 
     # -- monitor ---------------------------------------------------------------------------------
     async def _monitor(self) -> None:
@@ -484,11 +530,12 @@ class Daemon:
         deadline = time.monotonic() + wait_s
         period = self.clock.period_ms
         while True:
-            expecting = [
-                s
-                for s, vs in self.vehicles.items()
-                if vs.detection is not None and t_ms - period - 1 <= vs.detection.time_boot_ms < t_ms
-            ]
+            expecting = []
+            for s, vs in self.vehicles.items():
+                det = vs.detection
+                det_ms = None if det is None else self.clocks.to_reference(s, det.time_boot_ms)
+                if det_ms is not None and t_ms - period - 1 <= det_ms < t_ms:
+                    expecting.append(s)
             remaining = deadline - time.monotonic()
             if not expecting or remaining <= 0.0:
                 return
@@ -501,12 +548,12 @@ class Daemon:
 
     async def _tracker(self) -> None:
         while True:
-            k, t_ms, trigger_wall, snapshot = await self._ticks.get()
+            k, t_ms, trigger_wall, snapshot, trigger = await self._ticks.get()
             if self._ticks.empty():  # live: let this instant's detections arrive, use the latest state
                 await self._wait_detections(t_ms)
                 snapshot = self.vehicles
             now = time.monotonic()
-            tick = self.core.prepare_tick(k, t_ms, snapshot, now)
+            tick = self.core.prepare_tick(k, t_ms, snapshot, now, self.clocks)
             for ev in tick.events:
                 self._event(ev)
             if any(ev.what == "disengaged" for ev in tick.events):
@@ -521,9 +568,12 @@ class Daemon:
                     self._event(Event("error", "planner worker error", {"error": str(exc)}))
                     result = PlanResult(PlanStatus.FAILED, None)
             actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
+            actions.record["tick_trigger"] = trigger
             self._execute(actions, t_ms, trigger_wall)
 
     def _execute(self, actions: TickActions, t_ms: int, trigger_wall: float) -> None:
+        """Carry out a tick's actions; ``t_ms`` is on the reference timeline, and each setpoint is
+        stamped with that instant on its aircraft's own clock."""
         for ev in actions.events:
             self._event(ev)
         if any(ev.what == "disengaged" for ev in actions.events):
@@ -532,11 +582,13 @@ class Daemon:
             self.streamer.stop(s)
         latency: float | None = None
         for s, roll in actions.prestream_mav_rad.items():
-            if self._send_setpoint(s, roll, t_ms):
-                self.streamer.set(s, roll, t_ms)
+            stamp = self.clocks.to_vehicle(s, t_ms)
+            if stamp is not None and self._send_setpoint(s, roll, stamp):
+                self.streamer.set(s, roll, stamp)
         for s, roll in actions.commands_mav_rad.items():
-            if self._send_setpoint(s, roll, t_ms):
-                self.streamer.set(s, roll, t_ms)
+            stamp = self.clocks.to_vehicle(s, t_ms)
+            if stamp is not None and self._send_setpoint(s, roll, stamp):
+                self.streamer.set(s, roll, stamp)
                 if latency is None:
                     latency = time.monotonic() - trigger_wall
         for s in actions.mode_requests:
@@ -544,6 +596,7 @@ class Daemon:
         self._evasive(actions, t_ms)
         record = actions.record
         record["latency_s"] = latency
+        record["clock_offsets_ms"] = {str(s): c for s, c in self.clocks.offsets().items()}
         self._write_tick(record)
 
     def _evasive(self, actions: TickActions, t_ms: int) -> None:

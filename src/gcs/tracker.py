@@ -9,6 +9,7 @@ requests, commands, events); nothing here touches a socket, a clock or the plann
 from __future__ import annotations
 
 import collections
+import dataclasses
 import enum
 import itertools
 import math
@@ -20,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs import frames
+from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
 from gcs.planning import PlannerSpec
@@ -55,18 +57,18 @@ MIN_HEIGHT_SAMPLES = 10
 
 
 class TickClock:
-    """Detects control ticks k (time k T_s) on vehicle time.
+    """Detects control ticks k (time k T_s) on the reference timeline (vehicle time).
 
     Tick k happens when every aircraft holding the clock has reported telemetry at or after k T_s, or,
     when some lag, ``wait_s`` of wall time after the first one did (a lost datagram or a silent
     aircraft must not stop the others from being served; the laggards' latest states are used, and an
     aircraft whose state is too old is left out of the plan by :meth:`TrackerCore.prepare_tick`).
-    Each tick is reported once. A vehicle clock that jumps back by more than a minute (reboot of the
-    emulator) restarts the count.
+    Each tick is reported once. A timeline that jumps back by more than a minute (reboot of a lone
+    aircraft or of the emulator) restarts the count.
 
-    Assumption (docs/INTERFACES.md section 1): all aircraft share one vehicle clock (the emulator's world
-    clock; for real aircraft, autopilots synchronised by GPS time). Aircraft with separate boot clocks
-    would need per-aircraft offsets against a reference clock before their times are compared here.
+    Times given here must be on one timeline: each aircraft's ``time_boot_ms`` minus its boot-clock
+    offset (:class:`gcs.clock_sync.ClockSync`; all offsets are 0 when the aircraft share one clock).
+    ``by_telemetry`` and ``by_wall`` count the ticks found each way (``last_trigger`` the latest).
     """
 
     def __init__(self, sample_period_s: float, wait_s: float = 0.25) -> None:
@@ -75,6 +77,9 @@ class TickClock:
         self.last_k: int | None = None
         #: wall time at which some (not all) aircraft first reported the next tick, if pending.
         self.pending_since_s: float | None = None
+        self.by_telemetry = 0
+        self.by_wall = 0
+        self.last_trigger = ""
 
     def update(
         self, times_ms: Sequence[int], now_s: float = 0.0, latest_ms: Sequence[int] = ()
@@ -98,6 +103,8 @@ class TickClock:
         if last is None or k_all > last:
             self.last_k = k_all
             self.pending_since_s = None
+            self.by_telemetry += 1
+            self.last_trigger = "telemetry"
             return k_all
         if k_any > last:
             if self.pending_since_s is None:
@@ -105,6 +112,8 @@ class TickClock:
             if now_s - self.pending_since_s >= self.wait_s:
                 self.last_k = k_any
                 self.pending_since_s = None
+                self.by_wall += 1
+                self.last_trigger = "wall"
                 return k_any
         return None
 
@@ -401,18 +410,35 @@ class TrackerCore:
         return specs
 
     def prepare_tick(
-        self, k: int, t_ms: int, vehicles: Mapping[int, VehicleState], now_s: float
+        self,
+        k: int,
+        t_ms: int,
+        vehicles: Mapping[int, VehicleState],
+        now_s: float,
+        clocks: ClockSync | None = None,
     ) -> TickInput:
-        """Assemble the measurement of tick k (or say why there is none)."""
+        """Assemble the measurement of tick k (or say why there is none).
+
+        ``t_ms`` is on the reference timeline; every aircraft's times (telemetry, detections, MQTT
+        detections: all on that aircraft's own clock) are mapped onto it with ``clocks`` (None: one
+        shared clock). An aircraft whose clock offset is not known yet is left out like a stale one.
+        """
         events: list[Event] = []
         tick = TickInput(k, t_ms, (), [], [], None, None, events=events)
         if self.frame is None:
             return tick
+
+        def on_timeline(sysid: int, vehicle_ms: int | None) -> int | None:
+            if clocks is None or vehicle_ms is None:
+                return vehicle_ms
+            return clocks.to_reference(sysid, vehicle_ms)
+
         ready = {s: self.ready(vehicles.get(s), now_s) for s in self.sysids}
         max_age_ms = self.config.safety.max_state_age_s * 1000.0
         for s in self.sysids:
             vs = vehicles.get(s)
-            tt = telemetry_time_ms(vs) if vs is not None else None
+            own_ms = telemetry_time_ms(vs) if vs is not None else None
+            tt = on_timeline(s, own_ms)
             stale = ready[s] and (tt is None or t_ms - tt > max_age_ms)
             if stale:
                 ready[s] = False
@@ -423,7 +449,13 @@ class TrackerCore:
                         Event(
                             "warning",
                             "aircraft telemetry stale at the tick: left out of the plan",
-                            {"sysid": s, "age_s": None if tt is None else (t_ms - tt) * 1e-3},
+                            {
+                                "sysid": s,
+                                "age_s": None if tt is None else (t_ms - tt) * 1e-3,
+                                "reason": "clock offset not known yet"
+                                if own_ms is not None and tt is None
+                                else "old telemetry",
+                            },
                         )
                     )
                 else:
@@ -436,9 +468,12 @@ class TrackerCore:
         candidates: dict[int, Detection] = {}
         for s in self.sysids:
             vs = vehicles.get(s)
-            options = [
-                d for d in (vs.detection if vs and ready[s] else None, self.mqtt_detections.get(s)) if d
-            ]
+            options = []
+            for d in (vs.detection if vs and ready[s] else None, self.mqtt_detections.get(s)):
+                ref_ms = None if d is None else on_timeline(s, d.time_boot_ms)
+                if d is not None and ref_ms is not None:
+                    same = ref_ms == d.time_boot_ms
+                    options.append(d if same else dataclasses.replace(d, time_boot_ms=ref_ms))
             if options:
                 candidates[s] = max(options, key=lambda d: d.time_boot_ms)
         fresh = fresh_detections(candidates.values(), t_ms, self.config.safety.max_detection_age_s)

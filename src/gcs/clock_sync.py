@@ -1,0 +1,356 @@
+"""Per-aircraft boot clocks on one reference timeline (sans I/O: times and wall times passed in).
+
+Every autopilot stamps its telemetry with its own boot clock (``time_boot_ms``). Two ArduPlane SITL
+instances started seconds apart, or two real autopilots, disagree by their boot-time difference and
+drift apart slowly (crystal tolerance, tens of ppm). The daemon compares times on one *reference
+timeline*: the clock of the *anchor* aircraft, the first configured aircraft (or, if it stays
+silent for ``anchor_wait_s`` of wall time after the first telemetry, the first aircraft heard). Each
+aircraft j has an offset ``c_j`` [ms, integer]::
+
+    time_boot_ms of j  =  reference time  +  c_j          (c_anchor = 0)
+
+so a time of j is ``t - c_j`` on the reference timeline and a reference time ``T`` is ``T + c_j`` on
+j's clock (the stamp of a setpoint sent to j). Offsets are estimated pairwise, between aircraft,
+by two methods, the better available one first:
+
+1. **GPS time** (SYSTEM_TIME with a plausible ``time_unix_usec``, which ArduPilot and PX4 fill from
+   GPS): the boot epoch ``E_j = time_unix_usec / 1000 - time_boot_ms`` is the Unix time at which j's
+   boot clock read 0, and ``c_x - c_y = E_y - E_x`` exactly, whatever the network delays (both
+   fields are sampled together on the vehicle). Median over a window of epochs per aircraft (one
+   bad GPS second does not move it; a slow drift of the boot clock is followed).
+2. **Telemetry pairing** (no GPS time): each ATTITUDE / GLOBAL_POSITION_INT of aircraft x is paired
+   with the latest telemetry of every other aircraft y received before it, giving a sample
+   ``d = t_x - t_y - rho_y g`` of ``c_x - c_y`` (``d = t_x - t_y`` when ``g <= G``), where ``g`` is
+   the wall time between the two arrivals, ``rho_y`` y's clock rate against the wall (vehicle ms per
+   wall ms, measured from its own stream) and ``G`` (:data:`BURST_GAP_S`) the spread within which
+   arrivals count as one burst: samples taken at one instant (one emulator world step, or a burst
+   drained by a busy receiver) are compared as they are, samples further apart are corrected by how
+   far y's clock ran in between. This needs no assumption that vehicle time runs at wall speed (lockstep and
+   SITL speed-up do not), which is why it is preferred to an offset against the daemon's own
+   monotonic clock, ``min(receive time - vehicle time)``: that lower envelope is exact only for
+   clocks running at wall rate. Of the two directions (x after y, y after x) the one whose median
+   gap is smaller (less extrapolation) is used, and the estimate is the median of its last
+   :data:`PAIR_WINDOW` samples: robust to fewer than half delayed or reordered datagrams, follows
+   drift within half a window (a few seconds), exact for coincident samples (the emulator, where
+   every aircraft samples at the same world instants). Its error otherwise is ``rho`` times the
+   median difference of the two links' one-way delays plus at most ``rho * G`` (2-3 ms at wall
+   rate on a LAN); no one-way method can see a constant delay asymmetry, GPS time can.
+
+Offsets move only when the estimate differs from the current one by more than
+:data:`HYSTERESIS_MS` (no flapping between two ms), and are integers, like ``time_boot_ms``: with a
+shared clock (the emulator without boot offsets, or GPS-synchronised autopilots) every offset is
+exactly 0 and the daemon behaves exactly as with one clock.
+
+A vehicle whose clock goes back by more than ``reboot_jump_ms`` has rebooted: its samples are
+dropped and its offset re-estimated against the other aircraft, so the reference timeline goes on
+(also when the anchor reboots). A lone aircraft that reboots is anchored again at 0: the timeline
+restarts (:class:`gcs.tracker.TickClock` restarts its count then). An aircraft without an offset yet
+has no reference time (``to_reference`` is None): the daemon leaves it out until it has one.
+Nothing here raises on what arrives from the network: out-of-range times are ignored and counted.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "BURST_GAP_S",
+    "HYSTERESIS_MS",
+    "MIN_GPS_SAMPLES",
+    "MIN_PAIR_SAMPLES",
+    "PAIR_WINDOW",
+    "ClockEvent",
+    "ClockSync",
+]
+
+#: arrivals within this wall time of each other count as one burst (no rate correction) [s].
+BURST_GAP_S = 0.003
+#: telemetry pair samples kept per ordered pair of aircraft (the median's window).
+PAIR_WINDOW = 128
+#: telemetry pair samples needed (in the direction used) before an offset is estimated.
+MIN_PAIR_SAMPLES = 1
+#: GPS boot-epoch samples kept per aircraft, and needed before they are used.
+GPS_WINDOW = 32
+MIN_GPS_SAMPLES = 1
+#: an estimate must differ from the current offset by more than this to replace it [ms].
+HYSTERESIS_MS = 0.6
+#: consecutive stamps that continue each other but not the clock, needed to take them as a new clock.
+REBOOT_CONFIRM = 3
+#: a partner's latest telemetry older than this (wall) is not paired with [s].
+MAX_PAIR_AGE_S = 1.0
+#: plausible GPS time: 2017-01-01 .. 2096 [us since the Unix epoch].
+_UNIX_MIN_US = 1_483_228_800_000_000
+_UNIX_MAX_US = 4_000_000_000_000_000
+_UINT32 = 1 << 32
+#: rate of a vehicle clock against the wall assumed until its stream spans this much wall time [s].
+_RATE_SPAN_S = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class ClockEvent:
+    """Something worth an event record: ``what`` in words, ``extra`` for the record."""
+
+    level: str
+    what: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class _Clock:
+    sysid: int
+    last_ms: int | None = None
+    last_wall_s: float = float("-inf")
+    offset_ms: int | None = None
+    source: str = ""
+    #: (wall s, vehicle ms) of recent telemetry: the clock's rate against the wall
+    trace: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=64))
+    #: boot epochs from SYSTEM_TIME [ms since the Unix epoch]
+    epochs: deque[float] = field(default_factory=lambda: deque(maxlen=GPS_WINDOW))
+    reboots: int = 0
+    #: (vehicle ms, wall s, count) of stamps that do not continue the clock (a reboot if confirmed)
+    candidate: tuple[int, float, int] | None = None
+
+    def rate(self) -> float | None:
+        """Vehicle ms per wall ms over the recent stream (None until it spans enough wall time)."""
+        if len(self.trace) < 2:
+            return None
+        (w0, t0), (w1, t1) = self.trace[0], self.trace[-1]
+        if w1 - w0 < _RATE_SPAN_S:
+            return None
+        return min(max((t1 - t0) / ((w1 - w0) * 1000.0), 0.0), 1000.0)
+
+
+class ClockSync:
+    """Offsets of each aircraft's boot clock against the reference timeline (module docstring).
+
+    Args:
+        sysids: the aircraft, the first one being the preferred anchor.
+        reboot_jump_ms: a time going back by more than this is a reboot [ms].
+        anchor_wait_s: how long (wall) to wait for the preferred anchor once any aircraft is heard [s].
+    """
+
+    def __init__(self, sysids: Iterable[int], *, reboot_jump_ms: int = 10_000, anchor_wait_s: float = 2.0):
+        self.sysids = tuple(sysids)
+        self.reboot_jump_ms = reboot_jump_ms
+        self.anchor_wait_s = anchor_wait_s
+        self._clocks = {s: _Clock(s) for s in self.sysids}
+        self._pairs: dict[tuple[int, int], deque[tuple[float, float]]] = {}
+        self.anchor: int | None = None
+        self._first_heard_s: float | None = None
+        #: out-of-range times ignored (counted, never raised).
+        self.ignored = 0
+
+    # -- queries -----------------------------------------------------------------------------------
+    def offset_ms(self, sysid: int) -> int | None:
+        """c_j [ms] (vehicle time minus reference time), None while unknown."""
+        c = self._clocks.get(sysid)
+        return None if c is None else c.offset_ms
+
+    def source(self, sysid: int) -> str:
+        """How the offset was found: ``anchor``, ``gps``, ``telemetry`` ('' while unknown)."""
+        c = self._clocks.get(sysid)
+        return "" if c is None else c.source
+
+    def offsets(self) -> dict[int, int]:
+        """The known offsets [ms]."""
+        return {s: c.offset_ms for s, c in self._clocks.items() if c.offset_ms is not None}
+
+    def to_reference(self, sysid: int, vehicle_ms: int | None) -> int | None:
+        """A time of ``sysid``'s clock on the reference timeline [ms] (None: offset unknown)."""
+        c = self.offset_ms(sysid)
+        return None if c is None or vehicle_ms is None else vehicle_ms - c
+
+    def to_vehicle(self, sysid: int, reference_ms: int) -> int | None:
+        """A reference time on ``sysid``'s clock [ms] (None: offset unknown)."""
+        c = self.offset_ms(sysid)
+        return None if c is None else reference_ms + c
+
+    def reboots(self, sysid: int) -> int:
+        return self._clocks[sysid].reboots if sysid in self._clocks else 0
+
+    # -- input -------------------------------------------------------------------------------------
+    def observe_telemetry(self, sysid: int, vehicle_ms: int, wall_s: float) -> list[ClockEvent]:
+        """An ATTITUDE or GLOBAL_POSITION_INT of ``sysid`` stamped ``vehicle_ms`` arrived at ``wall_s``."""
+        x = self._clocks.get(sysid)
+        if x is None:
+            return []
+        if not isinstance(vehicle_ms, int) or not 0 <= vehicle_ms < _UINT32 or wall_s != wall_s:
+            self.ignored += 1
+            return []
+        events: list[ClockEvent] = []
+        if x.last_ms is not None and 0 < x.last_ms - vehicle_ms <= self.reboot_jump_ms:
+            return []  # a reordered datagram: not newer than what we have
+        if x.last_ms is not None and not self._continues(x, x.last_ms, x.last_wall_s, vehicle_ms, wall_s):
+            # back by more than a reboot jump, or ahead of what the clock can have run: a reboot, or
+            # a corrupt stamp. Only REBOOT_CONFIRM consecutive stamps that continue each other (and
+            # none continuing the old clock in between) make it a new clock.
+            cand = x.candidate
+            if cand is not None and self._continues(x, cand[0], cand[1], vehicle_ms, wall_s, known=False):
+                x.candidate = (vehicle_ms, wall_s, cand[2] + 1)
+            else:
+                x.candidate = (vehicle_ms, wall_s, 1)
+            if x.candidate[2] < REBOOT_CONFIRM:
+                self.ignored += 1
+                return []
+            events.append(self._reboot(x, vehicle_ms))
+        x.candidate = None
+        if self._first_heard_s is None:
+            self._first_heard_s = wall_s
+        for y in self._clocks.values():
+            if y is x or y.last_ms is None or not 0.0 <= wall_s - y.last_wall_s <= MAX_PAIR_AGE_S:
+                continue
+            gap = wall_s - y.last_wall_s
+            rate = y.rate()
+            ran_ms = 0.0 if gap <= BURST_GAP_S else (1.0 if rate is None else rate) * gap * 1000.0
+            d = vehicle_ms - y.last_ms - ran_ms
+            self._pairs.setdefault((x.sysid, y.sysid), deque(maxlen=PAIR_WINDOW)).append((d, gap))
+        x.last_ms = vehicle_ms
+        x.last_wall_s = wall_s
+        x.trace.append((wall_s, vehicle_ms))
+        events.extend(self._solve(wall_s))
+        return events
+
+    def observe_system_time(
+        self, sysid: int, time_unix_usec: int, time_boot_ms: int, wall_s: float
+    ) -> list[ClockEvent]:
+        """A SYSTEM_TIME of ``sysid``; used only when its Unix time is plausible (GPS time known)."""
+        x = self._clocks.get(sysid)
+        if x is None:
+            return []
+        if (
+            not isinstance(time_unix_usec, int)
+            or not isinstance(time_boot_ms, int)
+            or not _UNIX_MIN_US <= time_unix_usec <= _UNIX_MAX_US
+            or not 0 <= time_boot_ms < _UINT32
+        ):
+            self.ignored += 1
+            return []
+        events: list[ClockEvent] = []
+        if x.last_ms is not None and x.last_ms - time_boot_ms > self.reboot_jump_ms:
+            return []  # from before a reboot that telemetry will report, or garbage: not trusted
+        epoch = time_unix_usec / 1000.0 - time_boot_ms
+        if x.epochs and abs(epoch - statistics.median(x.epochs)) > self.reboot_jump_ms:
+            x.epochs.clear()  # a new GPS fix or a reboot: start the window again
+        x.epochs.append(epoch)
+        events.extend(self._solve(wall_s))
+        return events
+
+    def _continues(
+        self, x: _Clock, last_ms: int, last_wall_s: float, vehicle_ms: int, wall_s: float, known: bool = True
+    ) -> bool:
+        """Whether ``vehicle_ms`` at ``wall_s`` can follow ``last_ms`` at ``last_wall_s`` on x's clock:
+        not back (beyond reordering) and not further ahead than the clock can have run (twice its
+        measured rate, plus a reboot jump; any step ahead while its rate is not known)."""
+        step = vehicle_ms - last_ms
+        if step < -self.reboot_jump_ms:
+            return False
+        rate = x.rate() if known else None
+        if rate is None:
+            return True
+        return step <= self.reboot_jump_ms + 2.0 * rate * max(0.0, wall_s - last_wall_s) * 1000.0
+
+    # -- estimation --------------------------------------------------------------------------------
+    def _reboot(self, x: _Clock, vehicle_ms: int) -> ClockEvent:
+        before = x.last_ms
+        x.reboots += 1
+        x.last_ms = None
+        x.last_wall_s = float("-inf")
+        x.trace.clear()
+        x.epochs.clear()
+        old = x.offset_ms
+        x.offset_ms = None
+        x.source = ""
+        for key in [k for k in self._pairs if x.sysid in k]:
+            del self._pairs[key]
+        return ClockEvent(
+            "warning",
+            "aircraft clock went back (reboot): offset re-estimated",
+            {"sysid": x.sysid, "from_ms": before, "to_ms": vehicle_ms, "old_offset_ms": old},
+        )
+
+    def _relative_ms(self, x: _Clock, y: _Clock) -> tuple[float, str] | None:
+        """Estimate of c_x - c_y [ms] and its source, or None."""
+        if len(x.epochs) >= MIN_GPS_SAMPLES and len(y.epochs) >= MIN_GPS_SAMPLES:
+            return statistics.median(y.epochs) - statistics.median(x.epochs), "gps"
+        best: tuple[float, float] | None = None  # (median gap, estimate)
+        for key, sign in (((x.sysid, y.sysid), 1.0), ((y.sysid, x.sysid), -1.0)):
+            samples = self._pairs.get(key)
+            if samples is None or len(samples) < MIN_PAIR_SAMPLES:
+                continue
+            gap = statistics.median(g for _, g in samples)
+            if best is None or gap < best[0]:
+                # the latest while there are too few for a median to mean anything (one stray sample
+                # after a reboot must not be averaged with the first good one)
+                d = samples[-1][0] if len(samples) < 3 else statistics.median(d for d, _ in samples)
+                best = (gap, sign * d)
+        return None if best is None else (best[1], "telemetry")
+
+    def _solve(self, wall_s: float) -> list[ClockEvent]:
+        events: list[ClockEvent] = []
+        clocks = self._clocks
+        if self.anchor is None or not any(c.offset_ms is not None for c in clocks.values()):
+            anchor = self._choose_anchor(wall_s)
+            if anchor is None:
+                return events
+            a = clocks[anchor]
+            if a.offset_ms is None:
+                self.anchor = anchor
+                a.offset_ms, a.source = 0, "anchor"
+                events.append(
+                    ClockEvent("info", "reference timeline: this aircraft's clock", {"sysid": anchor})
+                )
+        for x in clocks.values():
+            if x.sysid == self.anchor and x.source == "anchor":
+                continue
+            if x.last_ms is None and not x.epochs:
+                continue
+            for y in self._parents(x):
+                assert y.offset_ms is not None
+                rel = self._relative_ms(x, y)
+                if rel is None:
+                    continue
+                estimate = y.offset_ms + rel[0]
+                old = x.offset_ms
+                if old is None or abs(estimate - old) > HYSTERESIS_MS:
+                    x.offset_ms = round(estimate)
+                    if old is None or abs(x.offset_ms - old) > 50:
+                        what = "aircraft clock offset " + ("estimated" if old is None else "moved")
+                        events.append(
+                            ClockEvent(
+                                "info",
+                                what,
+                                {
+                                    "sysid": x.sysid,
+                                    "offset_ms": x.offset_ms,
+                                    "previous_ms": old,
+                                    "source": rel[1],
+                                    "against": y.sysid,
+                                },
+                            )
+                        )
+                x.source = rel[1]
+                break
+        return events
+
+    def _choose_anchor(self, wall_s: float) -> int | None:
+        heard = [c for c in self._clocks.values() if c.last_ms is not None]
+        if not heard:
+            return None
+        preferred = self._clocks[self.sysids[0]]
+        if preferred.last_ms is not None:
+            return preferred.sysid
+        if self.anchor is not None or (
+            self._first_heard_s is not None and wall_s - self._first_heard_s >= self.anchor_wait_s
+        ):
+            return min(heard, key=lambda c: c.trace[0][0] if c.trace else wall_s).sysid
+        return None
+
+    def _parents(self, x: _Clock) -> list[_Clock]:
+        """Aircraft with an offset to estimate x against: the anchor first, then by sysid."""
+        out = [c for c in self._clocks.values() if c is not x and c.offset_ms is not None]
+        out.sort(key=lambda c: (c.source != "anchor", c.sysid))
+        return out
