@@ -92,6 +92,8 @@ class MinMaxStatus(enum.Enum):
     INFEASIBLE_START = "infeasible_start"
     #: an evaluation returned nan or inf.
     NON_FINITE = "non_finite"
+    #: ``curvature_run_limit`` consecutive max-player curvature steps (W_zz still not negative definite).
+    CURVATURE_STALL = "curvature_stall"
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,7 +135,11 @@ class MinMaxSettings:
             lam F), "barrier" (mu / F) or "keep" (unchanged), "bounded" (product, capped).
         curvature_step_max: longest negative-curvature trial (variables' units) when no constraint
             bounds it.
-        curvature_backtracks: halvings of each curvature-step trial.
+        curvature_backtracks: halvings of each curvature-step trial (8: a trial shorter than 1/256 of its
+            first length is not worth the merit evaluations; 14 before, same iterations on the MPC/MHE).
+        curvature_run_limit: end the solve with CURVATURE_STALL when the max player's inertia is still
+            wrong after this many consecutive curvature steps (0 = off; for warm starts that landed
+            in a region without a local max of the max player, where further steps rarely recover).
         max_player_first: when ||grad_z L|| exceeds this times ||grad_u L|| (0 = off), the step moves
             z only (Newton on the max player's barrier problem, u fixed).
         second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
@@ -164,8 +170,9 @@ class MinMaxSettings:
     multiplier_safeguard: float = 0.0
     escape_multipliers: Literal["product", "barrier", "keep", "bounded"] = "product"
     curvature_step_max: float = 10.0
-    curvature_backtracks: int = 14
+    curvature_backtracks: int = 8
     max_player_first: float = 0.0
+    curvature_run_limit: int = 0
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -180,6 +187,8 @@ class MinMaxSettings:
             raise InvalidParameterError("need eps_growth > 1 and 0 < eps_shrink < 1")
         if not 0.0 < self.fraction_to_boundary < 1.0:
             raise InvalidParameterError("fraction_to_boundary must be in (0, 1)")
+        if self.curvature_run_limit < 0 or self.curvature_backtracks < 0:
+            raise InvalidParameterError("curvature_run_limit and curvature_backtracks must be >= 0")
         if self.escape_multipliers not in ("product", "barrier", "keep", "bounded"):
             raise InvalidParameterError(f"unknown escape_multipliers {self.escape_multipliers!r}")
         if self.mu_schedule not in ("predictor", "monotone"):
@@ -562,6 +571,7 @@ class MinMaxProblem:
         iteration = 0
         escapes = 0
         escaped_last = False
+        curv_run = 0
         while True:
             out = self._kkt(v, lam, p)
             g = out[1].copy()
@@ -585,8 +595,12 @@ class MinMaxProblem:
                 if st.deadline is not None and time.perf_counter() > st.deadline:
                     status = MinMaxStatus.TIME_LIMIT
                     break
+                if st.curvature_run_limit and curv_run >= st.curvature_run_limit:
+                    status = MinMaxStatus.CURVATURE_STALL
+                    break
                 step = self._curvature_step_z(v, lam, p, g, big_f, jac, w_mat, mu, st)
                 if step is not None:
+                    curv_run += 1
                     if record:
                         history.append((grad_norm, comp, mu, -step[2], math.nan))
                     v, lam = step[0], step[1]
@@ -621,6 +635,7 @@ class MinMaxProblem:
             if factors is None:
                 status = MinMaxStatus.TIME_LIMIT if timed_out else MinMaxStatus.INERTIA_FAILURE
                 break
+            curv_run = 0
             if record:
                 history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z, u_mod)))
             if (grad_norm <= st.gradient_tolerance and comp <= st.complementarity_tolerance

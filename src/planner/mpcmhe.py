@@ -69,6 +69,13 @@ class MpcMheTuning:
         attempt_iterations: iteration cap of every attempt but the last possible one (converging
             attempts take 15-60 iterations; a failing one should not burn the step's budget), None = no cap.
         boundary_start: after the cold start, try a start with bang-bang future accelerations.
+        warm_curvature_run_limit: the warm-started attempt gives up (MinMaxStatus.CURVATURE_STALL)
+            after this many consecutive max-player curvature steps (0 = off). With lambda_d = 50 the
+            warm start of a failing attempt (~14 % of evasive-6's steps) never reaches a region where
+            W_zz is negative definite (all 60 iterations curvature steps), while 99 % of the converging
+            warm attempts need at most ~23 in a row; stopping at 10 and going on to the cold start
+            saves more than the few warm attempts it cuts short cost (evasive-6: 37.4 -> 32.3
+            iterations per step, p95 101 -> 56, same convergence).
         compile: "auto" (C if gcc works, else SX), "c", or "none".
     """
 
@@ -81,6 +88,7 @@ class MpcMheTuning:
     interior_margin: float = 0.02
     attempt_iterations: int | None = 60
     boundary_start: bool = True
+    warm_curvature_run_limit: int = 10
     compile: CompileMode = "auto"
 
 
@@ -430,8 +438,10 @@ class MpcMhe:
             cap = opts.max_iterations
             if tun.attempt_iterations is not None and attempt < opts.max_attempts - 1:
                 cap = min(cap, tun.attempt_iterations)
-            res = self.problem.solver.solve(u0, z0, p, replace(base, mu_initial=mu0, max_iterations=cap),
-                                            multipliers0=lam0)
+            st_a = replace(base, mu_initial=mu0, max_iterations=cap)
+            if attempt == 0 and warm is not None and opts.max_attempts > 1 and tun.warm_curvature_run_limit:
+                st_a = replace(st_a, curvature_run_limit=tun.warm_curvature_run_limit)
+            res = self.problem.solver.solve(u0, z0, p, st_a, multipliers0=lam0)
             attempts += 1
             total_iter += res.iterations
             self.last_solver_result = res
