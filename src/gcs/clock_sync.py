@@ -76,6 +76,8 @@ MIN_PAIR_SAMPLES = 1
 #: GPS boot-epoch samples kept per aircraft, and needed before they are used.
 GPS_WINDOW = 32
 MIN_GPS_SAMPLES = 1
+#: two estimates within this agree [ms].
+AGREE_MS = 2.0
 #: an estimate must differ from the current offset by more than this to replace it [ms].
 HYSTERESIS_MS = 0.6
 #: consecutive stamps that continue each other but not the clock, needed to take them as a new clock.
@@ -143,6 +145,11 @@ class ClockSync:
         self._first_heard_s: float | None = None
         #: out-of-range times ignored (counted, never raised).
         self.ignored = 0
+        #: per pair of aircraft (low sysid, high sysid), which one's telemetry is paired with the
+        #: other's latest (the later one in a burst), once the gaps have told or a choice was needed
+        self._direction: dict[tuple[int, int], int] = {}
+        #: pairs whose telemetry pairing was ambiguous (arrivals batched: prefer GPS time)
+        self.ambiguous: set[tuple[int, int]] = set()
 
     # -- queries -----------------------------------------------------------------------------------
     def offset_ms(self, sysid: int) -> int | None:
@@ -266,6 +273,8 @@ class ClockSync:
         x.source = ""
         for key in [k for k in self._pairs if x.sysid in k]:
             del self._pairs[key]
+        for pair in [p for p in self._direction if x.sysid in p]:
+            del self._direction[pair]
         return ClockEvent(
             "warning",
             "aircraft clock went back (reboot): offset re-estimated",
@@ -276,18 +285,45 @@ class ClockSync:
         """Estimate of c_x - c_y [ms] and its source, or None."""
         if len(x.epochs) >= MIN_GPS_SAMPLES and len(y.epochs) >= MIN_GPS_SAMPLES:
             return statistics.median(y.epochs) - statistics.median(x.epochs), "gps"
-        best: tuple[float, float] | None = None  # (median gap, estimate)
+        found: list[tuple[float, float, bool]] = []  # (median gap, estimate of c_x - c_y, x after y)
         for key, sign in (((x.sysid, y.sysid), 1.0), ((y.sysid, x.sysid), -1.0)):
             samples = self._pairs.get(key)
             if samples is None or len(samples) < MIN_PAIR_SAMPLES:
                 continue
             gap = statistics.median(g for _, g in samples)
-            if best is None or gap < best[0]:
-                # the latest while there are too few for a median to mean anything (one stray sample
-                # after a reboot must not be averaged with the first good one)
-                d = samples[-1][0] if len(samples) < 3 else statistics.median(d for d, _ in samples)
-                best = (gap, sign * d)
-        return None if best is None else (best[1], "telemetry")
+            # the latest while there are too few for a median to mean anything (one stray sample
+            # after a reboot must not be averaged with the first good one)
+            d = samples[-1][0] if len(samples) < 3 else statistics.median(d for d, _ in samples)
+            found.append((gap, sign * d, sign > 0))
+        if not found:
+            return None
+        pair = (min(x.sysid, y.sysid), max(x.sysid, y.sysid))
+        if len(found) == 1:
+            # the first pairs of all: x's first telemetry came right after y's (nothing of an
+            # earlier instant to pair with yet), the first evidence of which comes later in a burst
+            self._direction.setdefault(pair, x.sysid if found[0][2] else y.sysid)
+            return found[0][1], "telemetry"
+        if abs(found[0][1] - found[1][1]) <= AGREE_MS:
+            return min(found)[1], "telemetry"
+        # The two directions disagree (by about one telemetry period when the aircraft sample at the
+        # same instants): the one whose partner came in the same burst (median gap within
+        # BURST_GAP_S) while the other's came in an earlier one (beyond twice that) is right. When
+        # the gaps cannot tell them apart (arrivals drained in batches, as from an emulator in the
+        # daemon's own event loop: wall time then says nothing about sending time), the choice
+        # made so far is kept: the order of the very first pairs (x's first telemetry right after
+        # y's, before any earlier instant existed to pair with), else a reading equal to the
+        # partner's (one shared clock, the usual reason for coincident samples).
+        a, b = sorted(found)
+        if a[0] <= BURST_GAP_S < 0.5 * b[0]:
+            self._direction[pair] = (x.sysid if a[2] else y.sysid)
+            return a[1], "telemetry"
+        if pair not in self._direction:
+            zero = [f for f in found if abs(f[1]) <= AGREE_MS]
+            choice = zero[0] if zero else a
+            self._direction[pair] = x.sysid if choice[2] else y.sysid
+            self.ambiguous.add(pair)
+        later = self._direction[pair]
+        return next(f[1] for f in found if f[2] == (later == x.sysid)), "telemetry"
 
     def _solve(self, wall_s: float) -> list[ClockEvent]:
         events: list[ClockEvent] = []

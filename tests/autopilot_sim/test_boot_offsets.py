@@ -4,6 +4,7 @@ lockstep maps each aircraft's setpoint stamps back to world time (ticks on aircr
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -87,7 +88,7 @@ def test_lockstep_ticks_on_aircraft_1s_clock_and_maps_each_aircraft_back(
         if w.is_tick():
             ticks.append(w.time_us)
     # ticks are 1 s apart, at multiples of 1 s on aircraft 1's clock
-    assert [b - a for a, b in zip(ticks, ticks[1:], strict=False)] == [1_000_000, 1_000_000]
+    assert [b - a for a, b in itertools.pairwise(ticks)] == [1_000_000, 1_000_000]
     assert all((t + round(offsets[0] * 1e6)) % 1_000_000 == 0 for t in ticks)
     k = w.tick_index
     assert k * 1_000_000 == w.time_us + round(offsets[0] * 1e6)
