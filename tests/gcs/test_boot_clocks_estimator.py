@@ -267,3 +267,24 @@ def test_any_input_is_survived(events: list[tuple[int, int, float, bool]]) -> No
         for s, c in sync.offsets().items():
             assert isinstance(c, int)
             assert sync.to_reference(s, 1000) == 1000 - c
+
+
+@pytest.mark.parametrize("offsets", [(0.0, 0.0, 0.0), (20_350.0, 0.0, 57_550.0)])
+def test_batched_arrivals_keep_the_burst_order_of_the_first_pairs(offsets: tuple[float, ...]) -> None:
+    """Datagrams drained in batches (an emulator in the daemon's own event loop): every arrival
+    0.7 ms after the previous one, whichever instant it belongs to, so wall time cannot tell the
+    same burst from the next and the two pairing directions differ by one telemetry period. The
+    order of the very first pairs (aircraft 2 and 3 first heard right after aircraft 1) decides, and
+    the offsets are exact from the start to the end; a shared clock stays exactly 0."""
+    clocks = [Clock(s, off) for s, off in zip((1, 2, 3), offsets, strict=True)]
+    sync = ClockSync([1, 2, 3])
+    expected = {s: round(c.off_ms - clocks[0].off_ms) for s, c in zip((1, 2, 3), clocks, strict=True)}
+    i = 0
+    for n in range(600):  # 60 s at 10 Hz
+        for c in clocks:
+            for _ in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+                i += 1
+                sync.observe_telemetry(c.sysid, c.read_ms(0.1 * n), 0.0007 * i)
+                known = sync.offsets()
+                assert all(known[s] == expected[s] for s in known), (n, known)
+    assert sync.offsets() == expected
