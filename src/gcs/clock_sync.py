@@ -76,6 +76,8 @@ MIN_PAIR_SAMPLES = 1
 #: GPS boot-epoch samples kept per aircraft, and needed before they are used.
 GPS_WINDOW = 32
 MIN_GPS_SAMPLES = 1
+#: a full window's medians are recomputed every this many new samples.
+SUMMARY_EVERY = 8
 #: two estimates within this agree [ms].
 AGREE_MS = 2.0
 #: an estimate must differ from the current offset by more than this to replace it [ms].
@@ -90,6 +92,13 @@ _UNIX_MAX_US = 4_000_000_000_000_000
 _UINT32 = 1 << 32
 #: rate of a vehicle clock against the wall assumed until its stream spans this much wall time [s].
 _RATE_SPAN_S = 0.5
+
+
+def _median(values: list[float]) -> float:
+    values.sort()
+    n = len(values)
+    mid = n // 2
+    return values[mid] if n % 2 else 0.5 * (values[mid - 1] + values[mid])
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +150,9 @@ class ClockSync:
         self.anchor_wait_s = anchor_wait_s
         self._clocks = {s: _Clock(s) for s in self.sysids}
         self._pairs: dict[tuple[int, int], deque[tuple[float, float]]] = {}
+        #: per pair key: (samples appended when last summarised, median gap, offset estimate)
+        self._summary: dict[tuple[int, int], tuple[int, float, float]] = {}
+        self._appended: dict[tuple[int, int], int] = {}
         self.anchor: int | None = None
         self._first_heard_s: float | None = None
         #: out-of-range times ignored (counted, never raised).
@@ -214,7 +226,9 @@ class ClockSync:
             rate = y.rate()
             ran_ms = 0.0 if gap <= BURST_GAP_S else (1.0 if rate is None else rate) * gap * 1000.0
             d = vehicle_ms - y.last_ms - ran_ms
-            self._pairs.setdefault((x.sysid, y.sysid), deque(maxlen=PAIR_WINDOW)).append((d, gap))
+            key = (x.sysid, y.sysid)
+            self._pairs.setdefault(key, deque(maxlen=PAIR_WINDOW)).append((d, gap))
+            self._appended[key] = self._appended.get(key, 0) + 1
         x.last_ms = vehicle_ms
         x.last_wall_s = wall_s
         x.trace.append((wall_s, vehicle_ms))
@@ -273,6 +287,8 @@ class ClockSync:
         x.source = ""
         for key in [k for k in self._pairs if x.sysid in k]:
             del self._pairs[key]
+            self._summary.pop(key, None)
+            self._appended.pop(key, None)
         for pair in [p for p in self._direction if x.sysid in p]:
             del self._direction[pair]
         return ClockEvent(
@@ -287,14 +303,10 @@ class ClockSync:
             return statistics.median(y.epochs) - statistics.median(x.epochs), "gps"
         found: list[tuple[float, float, bool]] = []  # (median gap, estimate of c_x - c_y, x after y)
         for key, sign in (((x.sysid, y.sysid), 1.0), ((y.sysid, x.sysid), -1.0)):
-            samples = self._pairs.get(key)
-            if samples is None or len(samples) < MIN_PAIR_SAMPLES:
+            summary = self._summarise(key)
+            if summary is None:
                 continue
-            gap = statistics.median(g for _, g in samples)
-            # the latest while there are too few for a median to mean anything (one stray sample
-            # after a reboot must not be averaged with the first good one)
-            d = samples[-1][0] if len(samples) < 3 else statistics.median(d for d, _ in samples)
-            found.append((gap, sign * d, sign > 0))
+            found.append((summary[0], sign * summary[1], sign > 0))
         if not found:
             return None
         pair = (min(x.sysid, y.sysid), max(x.sysid, y.sysid))
@@ -324,6 +336,25 @@ class ClockSync:
             self.ambiguous.add(pair)
         later = self._direction[pair]
         return next(f[1] for f in found if f[2] == (later == x.sysid)), "telemetry"
+
+    def _summarise(self, key: tuple[int, int]) -> tuple[float, float] | None:
+        """(median gap [s], estimate [ms]) of one direction's samples; recomputed on every new sample
+        while the window is short, then every :data:`SUMMARY_EVERY` samples (the medians of a full
+        window move slowly, and this runs for every telemetry message)."""
+        samples = self._pairs.get(key)
+        if samples is None or len(samples) < MIN_PAIR_SAMPLES:
+            return None
+        appended = self._appended.get(key, 0)
+        cached = self._summary.get(key)
+        full = len(samples) >= 2 * SUMMARY_EVERY
+        if cached is not None and (appended == cached[0] or (full and appended - cached[0] < SUMMARY_EVERY)):
+            return cached[1], cached[2]
+        gap = _median([g for _, g in samples])
+        # the latest while there are too few for a median to mean anything (one stray sample after a
+        # reboot must not be averaged with the first good one)
+        d = samples[-1][0] if len(samples) < 3 else _median([d for d, _ in samples])
+        self._summary[key] = (appended, gap, d)
+        return gap, d
 
     def _solve(self, wall_s: float) -> list[ClockEvent]:
         events: list[ClockEvent] = []

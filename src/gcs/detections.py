@@ -31,7 +31,9 @@ class Detection:
         sysid: the aircraft whose camera saw the target.
         lat_deg, lon_deg: geolocated target position, WGS-84 [deg].
         alt_m: altitude of the ground plane at the target, AMSL [m] (NaN: unknown, use the origin's).
-        time_boot_ms: vehicle time of the detection [ms] (for MAVLink: the aircraft's latest telemetry).
+        time_boot_ms: vehicle time of the detection [ms], on its aircraft's own boot clock (for
+            MAVLink: the aircraft's latest telemetry; MQTT senders use that aircraft's clock too);
+            :meth:`gcs.tracker.TrackerCore.prepare_tick` maps it onto the reference timeline.
         slant_range_m: camera-to-target distance [m] (NaN: unknown).
         cov_en_m2: the sender's own East-North covariance [m^2] (MQTT only), else None.
         source: ``mavlink`` or ``mqtt``.
