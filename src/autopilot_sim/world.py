@@ -571,7 +571,7 @@ class World:
                 "control_period_s": c.control_period_s,
                 "nav_noise": c.nav_noise,
                 "nav_noise_tau_s": c.nav_noise_tau_s,
-                "boot_offsets_s": [c.boot_offset_us(i) * 1e-6 for i in range(c.n_aircraft)],
+                "boot_offsets_s": [c.boot_offset_us(i) / 1e6 for i in range(c.n_aircraft)],
                 "nav_sigmas": {
                     "position_m": SIGMA_POSITION_M,
                     "altitude_m": SIGMA_ALTITUDE_M,

@@ -1,0 +1,85 @@
+"""End to end as a user runs it: the ``autopilot-sim`` CLI in its own process with ``--boot-offsets``
+(aircraft 2 booted 37.2 s after aircraft 1: a negative offset against the reference) and no GPS time
+(``--unix-time-at-start 0``), so the daemon has only the telemetry pairing; lockstep as fast as
+possible. The offsets, the tick detection, the lockstep answers and the run log's t_s are checked
+against the emulator's truth log."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gcs.config import GcsConfig
+from gcs.daemon import Daemon
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+async def test_cli_emulator_with_boot_offsets_and_no_gps_time(tmp_path: Path) -> None:
+    port = free_udp_port()
+    run_log, truth_log = tmp_path / "run.jsonl", tmp_path / "truth.jsonl"
+    config = GcsConfig().with_overrides(
+        {
+            "link": {"listen": (f"127.0.0.1:{port}",)},
+            "planner": {"kind": "standoff", "worker": "thread", "altitudes_m": (40.0, 45.0)},
+            "recorder": {"run_log": str(run_log)},
+            "safety": {"disengage_mode": "loiter"},
+        }
+    )
+    daemon = Daemon(config)
+    task = asyncio.create_task(daemon.run(), name="daemon")
+    async with asyncio.timeout(60):
+        await daemon.ready.wait()
+        await daemon.planner_ready.wait()
+    emulator = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "autopilot_sim.cli", "--aircraft", "2", "--airframe", "kinematic",
+        "--lockstep", "--rtf", "max", "--duration", "60", "--aircraft-port", "0", "--target-port", "0",
+        "--gcs", f"127.0.0.1:{port}", "--truth-log", str(truth_log), "--lockstep-timeout", "0.5",
+        "--log-level", "WARNING", "--boot-offsets", "37.2,0", "--unix-time-at-start", "0",
+    )  # fmt: skip
+    try:
+        async with asyncio.timeout(150):
+            assert await emulator.wait() == 0
+    finally:
+        if emulator.returncode is None:
+            emulator.kill()
+        daemon.request_stop()
+        async with asyncio.timeout(10):
+            await task
+    run, truth = read_jsonl(run_log), read_jsonl(truth_log)
+    assert truth[0]["boot_offsets_s"] == [37.2, 0.0]
+    stats = run[-1]["stats"]["clock"]
+    assert stats["offsets_ms"] == {"1": 0, "2": -37_200}
+    assert stats["sources"] == {"1": "anchor", "2": "telemetry"}
+    ticks = [r for r in run if r["kind"] == "tick"]
+    assert len(ticks) >= 52
+    assert stats["ticks_by_wall"] == 0
+    assert all(t["tick_trigger"] == "telemetry" for t in ticks)
+    assert [t["k"] for t in ticks] == list(range(ticks[0]["k"], ticks[0]["k"] + len(ticks)))
+    engaged = [t for t in ticks if t["commanded_sysids"] == [1, 2]]
+    assert len(engaged) >= 45
+    # lockstep: at most the one wait of the switch to GUIDED (as with one clock)
+    assert sum(r["kind"] == "event" and "lockstep timeout" in r["what"] for r in truth) <= 1
+    # t_s is aircraft 1's clock: world time + 37.2 s; the states used are those of that world instant
+    nav = {(round(r["t_s"], 3), r["sysid"]): r for r in truth if r["kind"] == "aircraft"}
+    for t in engaged:
+        world = round(t["t_s"] - 37.2, 3)
+        for s, (east, north, _psi, _phi) in zip(t["sysids"], t["uav_states"], strict=True):
+            assert abs(east - nav[(world, s)]["nav_east_m"]) < 0.05
+            assert abs(north - nav[(world, s)]["nav_north_m"]) < 0.05
