@@ -61,8 +61,12 @@ class MpcMheTuning:
         objective_scale: J_k is multiplied by this before solving (saddle points do not change; the
             gradient tolerance and the eps regularisation act on the scaled problem).
         mu_initial_warm: barrier parameter of the warm-started attempt.
-        mu_initial_cold: barrier parameter of cold and random attempts.
-        mu_schedule: see MinMaxSettings.
+        mu_initial_cold: barrier parameter of cold and random attempts. 0.3 (J_k is scaled by 1e-2): a
+            start far from the solution is better centred by a barrier that dominates at first; with
+            lambda_d = 50, 301 replayed evasive-6 steps need 29.4 instead of 32.3 iterations (p95 52
+            instead of 56; the other cases within +-0.4). 1-3 gain more there (25-26.6) but change
+            which saddle the cold starts find at Table 1's lambda_d = 10, where the closed-loop wind
+            estimate of the test scenario then misses its 0.5 m/s tolerance.
         eps_shrink: see MinMaxSettings.
         eps_max: see MinMaxSettings.
         interior_margin: relative margin by which starts are pulled inside U, D and W.
@@ -81,7 +85,7 @@ class MpcMheTuning:
 
     objective_scale: float = 1e-2
     mu_initial_warm: float = 1e-2
-    mu_initial_cold: float = 1e-1
+    mu_initial_cold: float = 0.3
     mu_schedule: str = "predictor"
     eps_shrink: float = 0.25
     eps_max: float = 1e2
