@@ -26,9 +26,10 @@ a problem whose maxima lie on the boundary, e.g. the MPC/MHE of eq. 11 with Tabl
 bifurcates away from the interior):
 
 * max player (``curvature_steps``): when W_zz + eps_tolerance I is not negative definite, a z-only
-  step (u fixed) on the barrier merit phi(z) = f + mu sum log Fz, with W_zz's wrong-signed eigenvalues
-  flipped and floored (Gill-Murray / More-Sorensen style) plus pure negative-curvature trials along
-  the top eigenvector up to the linearised boundary; the best trial that increases phi and keeps F > 0
+  step (u fixed) on the barrier merit phi(z) = f + mu sum log Fz, with W_zz shifted by a multiple of
+  its top eigenvalue (More-Sorensen style; or its wrong-signed eigenvalues flipped, Gill-Murray style)
+  plus pure negative-curvature trials along the top eigenvector up to the linearised boundary (these
+  still move at an exactly stationary point); the best trial that increases phi and keeps F > 0
   wins; the moved constraints' multipliers keep their products lam F;
 * min player (``modify_schur``): when the Schur complement is not positive definite its eigenvalues
   are flipped and floored in the factorisation (the step is then a descent direction of the reduced
@@ -137,6 +138,15 @@ class MinMaxSettings:
             bounds it.
         curvature_backtracks: halvings of each curvature-step trial (8: a trial shorter than 1/256 of its
             first length is not worth the merit evaluations; 14 before, same iterations on the MPC/MHE).
+        curvature_modification: how a curvature step makes W_zz negative definite. "shift" (default):
+            -W_zz + s I with s = curvature_shift_factor * max(top eigenvalue, floor), which needs only
+            W_zz's top eigenpair (LAPACK dsyevr, ~0.1 ms for the 50 x 50 MPC/MHE block) and one
+            Cholesky factor; the top direction keeps curvature -(s - ev_top), the others are damped.
+            "flip": the full eigendecomposition (~0.3 ms) with wrong-signed eigenvalues flipped and
+            floored. On 301 replayed steps per case (lambda_d = 50) "shift" with 1.5 took 27.6 vs
+            29.4 iterations per step on evasive-6 at 0.84 vs 0.90 ms CPU per iteration, and as many
+            or fewer iterations in the other eight cases, with the same convergence.
+        curvature_shift_factor: s / ev_top of the "shift" modification (> 1).
         curvature_run_limit: end the solve with CURVATURE_STALL when the max player's inertia is still
             wrong after this many consecutive curvature steps (0 = off; for warm starts that landed
             in a region without a local max of the max player, where further steps rarely recover).
@@ -173,6 +183,8 @@ class MinMaxSettings:
     curvature_backtracks: int = 8
     max_player_first: float = 0.0
     curvature_run_limit: int = 0
+    curvature_modification: Literal["shift", "flip"] = "shift"
+    curvature_shift_factor: float = 1.5
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -189,6 +201,8 @@ class MinMaxSettings:
             raise InvalidParameterError("fraction_to_boundary must be in (0, 1)")
         if self.curvature_run_limit < 0 or self.curvature_backtracks < 0:
             raise InvalidParameterError("curvature_run_limit and curvature_backtracks must be >= 0")
+        if self.curvature_modification not in ("shift", "flip") or not self.curvature_shift_factor > 1.0:
+            raise InvalidParameterError("curvature_modification must be 'shift' or 'flip', shift factor > 1")
         if self.escape_multipliers not in ("product", "barrier", "keep", "bounded"):
             raise InvalidParameterError(f"unknown escape_multipliers {self.escape_multipliers!r}")
         if self.mu_schedule not in ("predictor", "monotone"):
@@ -787,9 +801,11 @@ class MinMaxProblem:
         """One max-player step (u fixed) of a modified Newton method with negative curvature.
 
         The merit is the max player's barrier function phi(z) = f + mu sum log Fz. With W_zz =
-        Q diag(ev) Q^T (barrier terms included), the direction is the Newton direction of the matrix
-        Q diag(-max(|ev|, floor)) Q^T (wrong-signed eigenvalues flipped, a Gill-Murray / More-Sorensen
-        style modification: an ascent direction of phi), plus, along the top eigenvector q (positive
+        Q diag(ev) Q^T (barrier terms included), the direction is the Newton direction of a negative
+        definite modification of W_zz (an ascent direction of phi): W_zz - s I with s a multiple of the
+        top eigenvalue ("shift", Levenberg-Marquardt / More-Sorensen style: only the top eigenpair is
+        computed), or Q diag(-max(|ev|, floor)) Q^T (wrong-signed eigenvalues flipped, Gill-Murray
+        style, "flip"; also the fallback), plus, along the top eigenvector q (positive
         curvature: phi grows in both senses), a component in the sense that increases phi, as long as
         the linearised constraints allow. The step length is the fraction-to-boundary length of the
         linearised constraints, then halved until the true constraints are strictly positive and phi
@@ -802,15 +818,35 @@ class MinMaxProblem:
         fz = big_f[rows]
         jz = jac[rows, nu:]
         gphi = g[nu:] + jz.T @ (mu / fz)
-        ev, q = np.linalg.eigh(w_mat[nu:, nu:])
-        # modified Newton: eigenvalues of the wrong sign flipped and all magnitudes floored at the
-        # largest wrong one (so that nearly singular directions do not swamp the step)
-        floor = max(float(ev[-1]), 1e-6 * (1.0 + float(np.max(np.abs(ev)))))
-        mag = np.maximum(np.abs(ev), floor)
-        qg = q.T @ gphi
-        newton_dir = q @ (qg / mag)
-        qt = q[:, -1]
-        gq = float(qg[-1])
+        newton_dir: FloatArray | None = None
+        if st.curvature_modification == "shift":
+            wzz = w_mat[nu:, nu:]
+            a = self._zz_buf
+            np.copyto(a, wzz)
+            w_top, z_top, _, _, info = lapack.dsyevr(a, compute_v=1, range="I", il=self.n_z, iu=self.n_z,
+                                                     lower=1, overwrite_a=1)
+            if info == 0:
+                ev_top = float(w_top[0])
+                qt = np.ascontiguousarray(z_top[:, 0])
+                # floor as in "flip" (the infinity norm bounds the largest |eigenvalue|)
+                scale = 1.0 + float(np.abs(wzz).sum(axis=1).max())
+                shift = st.curvature_shift_factor * max(ev_top, 1e-6 * scale)
+                np.negative(wzz, out=a)
+                a.flat[:: self.n_z + 1] += shift
+                lc = _chol_inplace(a)
+                if lc is not None:
+                    newton_dir = _trsolve(lc, _trsolve(lc, gphi), trans=1)
+                    gq = float(qt @ gphi)
+        if newton_dir is None:
+            ev, q = np.linalg.eigh(w_mat[nu:, nu:])
+            # modified Newton: eigenvalues of the wrong sign flipped and all magnitudes floored at the
+            # largest wrong one (so that nearly singular directions do not swamp the step)
+            floor = max(float(ev[-1]), 1e-6 * (1.0 + float(np.max(np.abs(ev)))))
+            mag = np.maximum(np.abs(ev), floor)
+            qg = q.T @ gphi
+            newton_dir = q @ (qg / mag)
+            qt = q[:, -1]
+            gq = float(qg[-1])
         tau = st.fraction_to_boundary
 
         def boundary(d: FloatArray) -> float:

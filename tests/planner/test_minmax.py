@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -227,14 +229,16 @@ def test_structured_condensed_matrix_matches_the_dense_product() -> None:
         np.testing.assert_allclose(prob._condensed(hess, jac, sd), dense, rtol=1e-13, atol=1e-13)
 
 
-def test_curvature_run_limit_stops_a_max_player_that_stays_convex() -> None:
+@pytest.mark.parametrize("modification", ["shift", "flip"])
+def test_curvature_run_limit_stops_a_max_player_that_stays_convex(modification: str) -> None:
     # f = u^2 + u z1 + |z|^2 on boxes: convex in z, so the max player's maxima are box corners
     # (z = (2, 2) for u near 0) and the first iterations are curvature steps (W_zz not negative definite)
     u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 2)
     f = u**2 + u * z[0] + ca.dot(z, z)
     prob = MinMaxProblem(u, z, f, ca.vertcat(1 - u, 1 + u), ca.vertcat(2 - z, 2 + z), compile="none")
     u0, z0 = np.array([0.2]), np.array([0.01, 0.02])
-    free = prob.solve(u0, z0, settings=MinMaxSettings(), record_history=True)
+    base = MinMaxSettings(curvature_modification=modification)  # type: ignore[arg-type]
+    free = prob.solve(u0, z0, settings=base, record_history=True)
     assert free.converged
     np.testing.assert_allclose(free.z, [2.0, 2.0], atol=1e-5)
     # then min over u of (u + 1)^2 + 7 on [-1, 1]: u* = -1 (a degenerate bound: the barrier's
@@ -246,10 +250,10 @@ def test_curvature_run_limit_stops_a_max_player_that_stays_convex() -> None:
             break
         run += 1
     assert run >= 2
-    stalled = prob.solve(u0, z0, settings=MinMaxSettings(curvature_run_limit=run - 1))
+    stalled = prob.solve(u0, z0, settings=replace(base, curvature_run_limit=run - 1))
     assert stalled.status is MinMaxStatus.CURVATURE_STALL
     assert stalled.iterations == run - 1
-    same = prob.solve(u0, z0, settings=MinMaxSettings(curvature_run_limit=run))
+    same = prob.solve(u0, z0, settings=replace(base, curvature_run_limit=run))
     assert same.converged
     np.testing.assert_array_equal(same.z, free.z)
     with pytest.raises(ValueError, match="curvature_run_limit"):
