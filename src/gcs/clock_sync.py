@@ -179,9 +179,18 @@ class ClockSync:
         return {s: c.offset_ms for s, c in self._clocks.items() if c.offset_ms is not None}
 
     def to_reference(self, sysid: int, vehicle_ms: int | None) -> int | None:
-        """A time of ``sysid``'s clock on the reference timeline [ms] (None: offset unknown)."""
-        c = self.offset_ms(sysid)
-        return None if c is None or vehicle_ms is None else vehicle_ms - c
+        """A time of ``sysid``'s clock on the reference timeline [ms].
+
+        None when the offset is unknown, or when ``vehicle_ms`` is more than a reboot jump away from
+        the clock's latest time (a reboot not confirmed yet, or a corrupt stamp that someone else
+        stored): it cannot be placed on the timeline.
+        """
+        x = self._clocks.get(sysid)
+        if x is None or x.offset_ms is None or vehicle_ms is None:
+            return None
+        if x.last_ms is not None and abs(vehicle_ms - x.last_ms) > self.reboot_jump_ms:
+            return None
+        return vehicle_ms - x.offset_ms
 
     def to_vehicle(self, sysid: int, reference_ms: int) -> int | None:
         """A reference time on ``sysid``'s clock [ms] (None: offset unknown)."""

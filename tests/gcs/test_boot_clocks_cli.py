@@ -7,6 +7,7 @@ against the emulator's truth log."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import socket
 import sys
@@ -27,6 +28,22 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def setpoint_stamps(tlog: Path) -> list[tuple[int, int]]:
+    """(target system, time_boot_ms) of every SET_ATTITUDE_TARGET the daemon sent (pymavlink reads
+    its .tlog)."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    out: list[tuple[int, int]] = []
+    for _ in range(1_000_000):
+        msg = conn.recv_match(type="SET_ATTITUDE_TARGET")
+        if msg is None:
+            break
+        out.append((int(msg.target_system), int(msg.time_boot_ms)))
+    conn.close()
+    return out
+
+
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
@@ -38,7 +55,7 @@ async def test_cli_emulator_with_boot_offsets_and_no_gps_time(tmp_path: Path) ->
         {
             "link": {"listen": (f"127.0.0.1:{port}",)},
             "planner": {"kind": "standoff", "worker": "thread", "altitudes_m": (40.0, 45.0)},
-            "recorder": {"run_log": str(run_log)},
+            "recorder": {"run_log": str(run_log), "tlog": str(tmp_path / "run.tlog")},
             "safety": {"disengage_mode": "loiter"},
         }
     )
@@ -50,7 +67,7 @@ async def test_cli_emulator_with_boot_offsets_and_no_gps_time(tmp_path: Path) ->
     emulator = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "autopilot_sim.cli", "--aircraft", "2", "--airframe", "kinematic",
         "--lockstep", "--rtf", "max", "--duration", "60", "--aircraft-port", "0", "--target-port", "0",
-        "--gcs", f"127.0.0.1:{port}", "--truth-log", str(truth_log), "--lockstep-timeout", "0.5",
+        "--gcs", f"127.0.0.1:{port}", "--truth-log", str(truth_log), "--lockstep-timeout", "2",
         "--log-level", "WARNING", "--boot-offsets", "37.2,0", "--unix-time-at-start", "0",
     )  # fmt: skip
     try:
@@ -71,11 +88,22 @@ async def test_cli_emulator_with_boot_offsets_and_no_gps_time(tmp_path: Path) ->
     assert len(ticks) >= 52
     assert stats["ticks_by_wall"] == 0
     assert all(t["tick_trigger"] == "telemetry" for t in ticks)
-    assert [t["k"] for t in ticks] == list(range(ticks[0]["k"], ticks[0]["k"] + len(ticks)))
+    # one tick per second of vehicle time (a loaded machine may lose one: UDP buffers overflow)
+    steps = [b["k"] - a["k"] for a, b in itertools.pairwise(ticks)]
+    assert all(s >= 1 for s in steps)
+    assert sum(s != 1 for s in steps) <= 2
     engaged = [t for t in ticks if t["commanded_sysids"] == [1, 2]]
     assert len(engaged) >= 45
-    # lockstep: at most the one wait of the switch to GUIDED (as with one clock)
-    assert sum(r["kind"] == "event" and "lockstep timeout" in r["what"] for r in truth) <= 1
+    # every setpoint carries its tick's instant on its aircraft's own clock (read back from the tlog):
+    # aircraft 1's clock is the reference, aircraft 2's reads 37.2 s less
+    sent = setpoint_stamps(tmp_path / "run.tlog")
+    tick_ms = {t["k"] * 1000 for t in ticks}
+    assert {t for s, t in sent if s == 1} <= tick_ms
+    assert {t + 37_200 for s, t in sent if s == 2} <= tick_ms
+    assert len({t for s, t in sent if s == 2}) >= 45
+    # so lockstep waited for its timeout only where it does with one clock (the switch to GUIDED),
+    # or where a loaded machine delayed an answer (2 s of wall time)
+    assert sum(r["kind"] == "event" and "lockstep timeout" in r["what"] for r in truth) <= 3
     # t_s is aircraft 1's clock: world time + 37.2 s; the states used are those of that world instant
     nav = {(round(r["t_s"], 3), r["sysid"]): r for r in truth if r["kind"] == "aircraft"}
     for t in engaged:

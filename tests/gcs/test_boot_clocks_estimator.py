@@ -91,8 +91,11 @@ def test_coincident_samples_give_the_exact_offset_from_the_first_pair() -> None:
     # never a wrong value on the way: each offset is exact from the moment it is known
     assert all(v == expected[s] for o in seen for s, v in o.items())
     assert seen[5] == expected  # known after the first instant's burst
-    assert sync.to_reference(3, 100_000) == 62_800
+    assert sync.to_reference(3, clocks[2].read_ms(30.0)) == clocks[2].read_ms(30.0) - 37_200
     assert sync.to_vehicle(2, 30_000) == 9_650
+    # a time more than a reboot jump from the clock's latest cannot be placed on the timeline
+    assert sync.to_reference(3, clocks[2].read_ms(30.0) - 10_001) is None
+    assert sync.to_reference(3, clocks[2].read_ms(30.0) + 10_001) is None
 
 
 def test_lockstep_like_time_faster_than_wall_with_holds_is_exact() -> None:
@@ -266,7 +269,7 @@ def test_any_input_is_survived(events: list[tuple[int, int, float, bool]]) -> No
             sync.observe_telemetry(sysid, t, wall)
         for s, c in sync.offsets().items():
             assert isinstance(c, int)
-            assert sync.to_reference(s, 1000) == 1000 - c
+            assert sync.to_vehicle(s, 1000) == 1000 + c
 
 
 @pytest.mark.parametrize("offsets", [(0.0, 0.0, 0.0), (20_350.0, 0.0, 57_550.0)])
