@@ -14,27 +14,37 @@ j's clock (the stamp of a setpoint sent to j). Offsets are estimated pairwise, b
 by two methods, the better available one first:
 
 1. **GPS time** (SYSTEM_TIME with a plausible ``time_unix_usec``, which ArduPilot and PX4 fill from
-   GPS): the boot epoch ``E_j = time_unix_usec / 1000 - time_boot_ms`` is the Unix time at which j's
-   boot clock read 0, and ``c_x - c_y = E_y - E_x`` exactly, whatever the network delays (both
+   GPS; an aircraft that reports GLOBAL_POSITION_INT has a fix, so it has GPS time): the boot epoch
+   ``E_j = time_unix_usec / 1000 - time_boot_ms`` is the Unix time at which j's boot clock read 0,
+   and ``c_x - c_y = E_y - E_x`` exactly, whatever the network delays or the receiver's load (both
    fields are sampled together on the vehicle). Median over a window of epochs per aircraft (one
    bad GPS second does not move it; a slow drift of the boot clock is followed).
-2. **Telemetry pairing** (no GPS time): each ATTITUDE / GLOBAL_POSITION_INT of aircraft x is paired
-   with the latest telemetry of every other aircraft y received before it, giving a sample
-   ``d = t_x - t_y - rho_y g`` of ``c_x - c_y`` (``d = t_x - t_y`` when ``g <= G``), where ``g`` is
-   the wall time between the two arrivals, ``rho_y`` y's clock rate against the wall (vehicle ms per
-   wall ms, measured from its own stream) and ``G`` (:data:`BURST_GAP_S`) the spread within which
-   arrivals count as one burst: samples taken at one instant (one emulator world step, or a burst
-   drained by a busy receiver) are compared as they are, samples further apart are corrected by how
-   far y's clock ran in between. This needs no assumption that vehicle time runs at wall speed (lockstep and
-   SITL speed-up do not), which is why it is preferred to an offset against the daemon's own
-   monotonic clock, ``min(receive time - vehicle time)``: that lower envelope is exact only for
-   clocks running at wall rate. Of the two directions (x after y, y after x) the one whose median
-   gap is smaller (less extrapolation) is used, and the estimate is the median of its last
-   :data:`PAIR_WINDOW` samples: robust to fewer than half delayed or reordered datagrams, follows
-   drift within half a window (a few seconds), exact for coincident samples (the emulator, where
-   every aircraft samples at the same world instants). Its error otherwise is ``rho`` times the
-   median difference of the two links' one-way delays plus at most ``rho * G`` (2-3 ms at wall
-   rate on a LAN); no one-way method can see a constant delay asymmetry, GPS time can.
+2. **Telemetry pairing** (no GPS time yet, or none streamed): each ATTITUDE / GLOBAL_POSITION_INT of
+   aircraft x is paired with the latest telemetry of every other aircraft y received before it,
+   giving a sample ``d = t_x - t_y - rho_y g`` of ``c_x - c_y`` (``d = t_x - t_y`` when ``g <= G``),
+   where ``g`` is the wall time between the two arrivals, ``rho_y`` y's clock rate against the wall
+   (vehicle ms per wall ms, measured from its own stream) and ``G`` (:data:`BURST_GAP_S`) the spread
+   within which arrivals count as one burst: samples taken at one instant (one emulator world step)
+   are compared as they are, samples further apart are corrected by how far y's clock ran in
+   between. This needs no assumption that vehicle time runs at wall speed (lockstep and SITL
+   speed-up do not), which is why it is preferred to an offset against the daemon's own monotonic
+   clock, ``min(receive time - vehicle time)``: that one-way-delay lower envelope is exact only for
+   clocks running at wall rate. The estimate is the median of the last :data:`PAIR_WINDOW` samples
+   of one direction (robust to fewer than half delayed or reordered datagrams, follows drift within
+   half a window, a few seconds). The two directions (x after y, y after x) agree once corrected
+   when the aircraft sample at unrelated instants; when they sample at the same instants (the
+   emulator, GPS-synchronised schedulers) they differ by one telemetry period and the right one is
+   the direction whose partner came in the same burst: median gap within ``G`` against beyond
+   ``2 G`` for the other. When the gaps cannot tell (a receiver that drains datagrams in batches,
+   e.g. an emulator in the daemon's own event loop, so that wall time says nothing of sending
+   time), the choice made so far is kept: first the order of the very first pairs (x first heard
+   right after y, before an earlier instant existed to pair with), else a reading equal to the
+   partner's (one shared clock, the usual reason for coincident sampling).
+   Error: exact for coincident samples read in bursts; otherwise ``rho`` times the median
+   difference of the two links' one-way delays (including how late a busy receiver read them),
+   plus at most ``rho * G``: a few ms at wall rate on a LAN, more with clocks running many times
+   faster than the wall on a loaded receiver. No one-way method can see a constant delay
+   asymmetry; GPS time can, which is why the daemon asks every aircraft for SYSTEM_TIME.
 
 Offsets move only when the estimate differs from the current one by more than
 :data:`HYSTERESIS_MS` (no flapping between two ms), and are integers, like ``time_boot_ms``: with a
