@@ -152,7 +152,10 @@ class MinMaxSettings:
             in a region without a local max of the max player, where further steps rarely recover).
         max_player_first: when ||grad_z L|| exceeds this times ||grad_u L|| (0 = off), the step moves
             z only (Newton on the max player's barrier problem, u fixed).
-        second_order_corrections: passes of the curved-constraint correction of the step (0 = off).
+        second_order_corrections: passes of the curved-constraint correction of the step (0 = off). 1:
+            on 301 replayed MPC/MHE steps per case (lambda_d = 50) one pass took fewer iterations
+            than two in 8 of 9 cases (evasive-6 27.6 -> 23.0 per step, p95 52 -> 39) and none gave
+            the jamming of 0 (evasive-6 154 iterations per step, 73 % converged).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
     """
 
@@ -173,7 +176,7 @@ class MinMaxSettings:
     escape_gradient: float = 0.0
     curvature_steps: bool = True
     hold_mu_on_escape: bool = False
-    second_order_corrections: int = 2
+    second_order_corrections: int = 1
     separate_dual_step: bool = True
     modify_schur: bool = True
     min_curvature_length: float = 0.0
