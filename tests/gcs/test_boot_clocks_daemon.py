@@ -98,3 +98,15 @@ async def test_a_rebooting_aircraft_is_left_out_then_served_on_its_new_clock() -
         assert new
         assert new <= {k * 1000 + 500 - k_reboot * 1000 for k in range(k_reboot, k_reboot + 25)}
         assert max(new) == (k_reboot + 24) * 1000 + 500 - k_reboot * 1000
+
+
+def test_tick_clock_counts_how_each_tick_was_found() -> None:
+    from gcs.tracker import TickClock
+
+    clock = TickClock(1.0, wait_s=0.25)
+    assert clock.update([0, 0], 0.0) == 0
+    assert clock.update([1000, 900], 0.1) is None  # aircraft 2 lags: the wall wait starts
+    assert clock.update([1000, 1000], 0.2) == 1  # ...and its telemetry arrives in time
+    assert clock.update([2000, 1900], 1.0) is None
+    assert clock.update([2000, 1900], 1.3) == 2  # it does not: the wall wait ends
+    assert (clock.by_telemetry, clock.by_wall, clock.last_trigger) == (2, 1, "wall")
