@@ -6,8 +6,12 @@ d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and so
 30 warm-up + 300); statistics are over the steps after the warm-up. Figures are wall-clock on the
 machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
 
-Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--json PATH] [--lambda-d X]
-[--lambda-d-future X] [--compare-lambda-d X]``. ``--lambda-d`` replaces Table 1's lambda_d = 10
+Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--seeds N|a,b,..] [--json PATH]
+[--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X]``. ``--seeds`` runs each case once per
+seed (truth simulation noise, casual driver and restarts) and pools all steps of all seeds into one
+row; the closed loop is chaotic (a seed decides whether the trajectory visits the rare steps where
+no attempt converges), so one seed's conv% is a noisy figure: the row shows the per-seed range too.
+``--lambda-d`` replaces Table 1's lambda_d = 10
 everywhere in eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1}
 differently (both are deviations from the paper, for comparison; the default is Table 1).
 ``--compare-lambda-d X`` prints Table 1's figures and then those with lambda_d = X (the JSON then has
@@ -45,7 +49,7 @@ from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
 from planner.params import SolverOptions, TrackingParams  # noqa: E402
 from planner.types import PlanStatus  # noqa: E402
 
-__all__ = ["CASES", "main", "run_case"]
+__all__ = ["CASES", "main", "parse_seeds", "run_case", "run_steps", "summarize"]
 
 WARMUP_STEPS = 30
 _SE = (1.0 / math.sqrt(2.0), -1.0 / math.sqrt(2.0))
@@ -87,9 +91,11 @@ def _target(scenario: str, seed: int) -> Any:
     return CasualDriverTarget(seed=seed)
 
 
-def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptions,
-             problem: MpcMheProblem, seed: int = 0) -> dict[str, Any]:
-    """Run one case; return per-step records and summary statistics (steps after the warm-up)."""
+def run_steps(name: str, steps: int, params: TrackingParams, options: SolverOptions,
+              problem: MpcMheProblem, seed: int = 0) -> dict[str, Any]:
+    """Run one case for one seed; return the per-step records of the steps after the warm-up
+    (lists keyed "time_ms", "cpu_ms", "iterations", "attempts", "first", "converged", "status",
+    "est_err_m", "noise_m", "wind_err_mps"), the input of :func:`summarize`."""
     from planner.simulation import TruthSimulation
 
     scenario, wind = CASES[name]
@@ -97,11 +103,7 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
     ctl = MpcMhe(params, options, problem=problem)
     n = params.n_aircraft
     u = sim.truth_state[3: 4 * n: 4].copy()
-    times, iters, first, conv, est_err, noise, wind_err = [], [], [], [], [], [], []
-    conv_iters: list[int] = []
-    cpu_times: list[float] = []
-    attempts_list: list[int] = []
-    statuses: dict[str, int] = {}
+    rec: dict[str, list[Any]] = {k: [] for k in _RECORD_KEYS}
     for k in range(steps):
         y = sim.measure()
         t0 = time.perf_counter()
@@ -115,78 +117,116 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
         if scenario == "evasive" and res.worst_case_target_accel_mps2 is not None:
             accel = res.worst_case_target_accel_mps2
         if k >= WARMUP_STEPS:
-            statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
-            times.append(dt * 1e3)
-            cpu_times.append(dc * 1e3)
-            iters.append(res.iterations)
-            attempts_list.append(res.attempts)
-            if res.status is PlanStatus.CONVERGED:
-                conv_iters.append(res.iterations)
-            first.append(res.first_attempt_converged)
-            conv.append(res.status is PlanStatus.CONVERGED)
+            rec["status"].append(res.status.value)
+            rec["time_ms"].append(dt * 1e3)
+            rec["cpu_ms"].append(dc * 1e3)
+            rec["iterations"].append(res.iterations)
+            rec["attempts"].append(res.attempts)
+            rec["first"].append(bool(res.first_attempt_converged))
+            rec["converged"].append(res.status is PlanStatus.CONVERGED)
             x = sim.truth_state
             if res.state_estimate is not None:
                 err = res.state_estimate[4 * n: 4 * n + 2] - x[4 * n: 4 * n + 2]
-                est_err.append(float(np.linalg.norm(err)))
+                rec["est_err_m"].append(float(np.linalg.norm(err)))
             if res.wind_estimate_mps is not None:
-                wind_err.append(float(np.linalg.norm(res.wind_estimate_mps - np.asarray(wind))))
-            noise.append(float(np.linalg.norm(sim.last_fused_noise_m)))
+                rec["wind_err_mps"].append(float(np.linalg.norm(res.wind_estimate_mps - np.asarray(wind))))
+            rec["noise_m"].append(float(np.linalg.norm(sim.last_fused_noise_m)))
         sim.advance(u, accel)
+    return rec
+
+
+_RECORD_KEYS = ("time_ms", "cpu_ms", "iterations", "attempts", "first", "converged", "status", "est_err_m",
+                "noise_m", "wind_err_mps")
+
+
+def _mean(xs: list[Any], empty: float = float("nan")) -> float:
+    return float(np.mean(xs)) if xs else empty
+
+
+def summarize(name: str, records: list[dict[str, list[Any]]], time_budget_s: float) -> dict[str, Any]:
+    """Summary statistics of one case pooled over all steps of all seeds' records (one record per
+    seed, from :func:`run_steps`), plus the per-seed converged percentages and their spread."""
+    pooled: dict[str, list[Any]] = {k: [x for r in records for x in r[k]] for k in _RECORD_KEYS}
+    times, iters, cpu = pooled["time_ms"], pooled["iterations"], pooled["cpu_ms"]
+    conv_iters = [i for i, c in zip(iters, pooled["converged"], strict=True) if c]
+    statuses: dict[str, int] = {}
+    for s in pooled["status"]:
+        statuses[s] = statuses.get(s, 0) + 1
+    per_seed_conv = [100.0 * _mean(r["converged"], 0.0) for r in records]
     t = np.array(times) if times else np.zeros(1)
+    n_iter = int(np.sum(iters)) if iters else 0
     return {
         "case": name,
         "steps": len(times),
+        "seeds": len(records),
         "min_ms": float(t.min()),
         "mean_ms": float(t.mean()),
         "std_ms": float(t.std()),
         "p95_ms": float(np.percentile(t, 95)),
         "max_ms": float(t.max()),
-        "mean_iterations": float(np.mean(iters)) if iters else 0.0,
+        "mean_iterations": _mean(iters, 0.0),
         "p95_iterations": float(np.percentile(iters, 95)) if iters else 0.0,
-        "mean_iterations_converged": float(np.mean(conv_iters)) if conv_iters else float("nan"),
-        "mean_attempts": float(np.mean(attempts_list)) if attempts_list else 0.0,
-        "ms_per_iteration": float(t.sum() / max(1, int(np.sum(iters)))) if iters else float("nan"),
+        "mean_iterations_converged": _mean(conv_iters),
+        "mean_attempts": _mean(pooled["attempts"], 0.0),
+        "ms_per_iteration": float(t.sum() / max(1, n_iter)) if iters else float("nan"),
         # process CPU time per iteration: the solver's cost, insensitive to descheduling by other load
-        "cpu_ms_per_iteration": (float(np.sum(cpu_times) / max(1, int(np.sum(iters)))) if iters
-                                 else float("nan")),
-        "over_budget_steps": int(np.sum(t > 1e3 * options.time_budget_s)),
+        "cpu_ms_per_iteration": float(np.sum(cpu) / max(1, n_iter)) if iters else float("nan"),
+        "over_budget_steps": int(np.sum(t > 1e3 * time_budget_s)),
         # CPU time of the process per step: a wall-clock max far above the CPU max means the process
         # was descheduled (shared machine), not that the solver ignored its deadline
-        "max_cpu_ms": float(np.max(cpu_times)) if cpu_times else float("nan"),
-        "mean_cpu_ms": float(np.mean(cpu_times)) if cpu_times else float("nan"),
-        "first_attempt_pct": 100.0 * float(np.mean(first)) if first else 0.0,
-        "converged_pct": 100.0 * float(np.mean(conv)) if conv else 0.0,
-        "mean_est_err_m": float(np.mean(est_err)) if est_err else float("nan"),
-        "mean_noise_m": float(np.mean(noise)) if noise else float("nan"),
-        "mean_wind_err_mps": float(np.mean(wind_err)) if wind_err else float("nan"),
+        "max_cpu_ms": float(np.max(cpu)) if cpu else float("nan"),
+        "mean_cpu_ms": _mean(cpu),
+        "first_attempt_pct": 100.0 * _mean(pooled["first"], 0.0),
+        "converged_pct": 100.0 * _mean(pooled["converged"], 0.0),
+        "converged_pct_per_seed": per_seed_conv,
+        "converged_pct_seed_min": min(per_seed_conv) if per_seed_conv else 0.0,
+        "converged_pct_seed_max": max(per_seed_conv) if per_seed_conv else 0.0,
+        "mean_est_err_m": _mean(pooled["est_err_m"]),
+        "mean_noise_m": _mean(pooled["noise_m"]),
+        "mean_wind_err_mps": _mean(pooled["wind_err_mps"]),
         "statuses": statuses,
     }
 
 
-def _run_table(params: TrackingParams, future_lambda_d: float | None, names: list[str], steps: int, seed: int,
-               options: SolverOptions, table2: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
-    """Build the problem, run the cases, print one table; return the JSON summary of the run."""
+def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptions,
+             problem: MpcMheProblem, seed: int = 0) -> dict[str, Any]:
+    """Run one case for one seed; return its summary statistics (steps after the warm-up)."""
+    rec = run_steps(name, steps, params, options, problem, seed=seed)
+    return summarize(name, [rec], options.time_budget_s)
+
+
+def _run_table(params: TrackingParams, future_lambda_d: float | None, names: list[str], steps: int,
+               seeds: list[int], options: SolverOptions,
+               table2: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
+    """Build the problem, run the cases (each over all ``seeds``: truth simulation and restarts),
+    print one table of statistics pooled over the seeds; return the JSON summary of the run."""
     t0 = time.perf_counter()
     problem = MpcMheProblem(params, future_lambda_d=future_lambda_d)
     build_s = time.perf_counter() - t0
     load0 = os.getloadavg()
     ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
+    multi = len(seeds) > 1
+    seed_txt = f"seeds {','.join(map(str, seeds))} pooled" if multi else f"seed {seeds[0]}"
     print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), {steps} steps/case "
-          f"({WARMUP_STEPS} warm-up), build {build_s:.1f} s, compiled={problem.solver.compiled}, "
+          f"({WARMUP_STEPS} warm-up), {seed_txt}, build {build_s:.1f} s, compiled={problem.solver.compiled}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
-              f"{'1st%':>7}{'conv%':>7}{'cpu':>7}{'cpu/it':>7}"
+              f"{'1st%':>7}{'conv%':>7}" + (f"{'seeds conv%':>14}" if multi else "") +
+              f"{'cpu':>7}{'cpu/it':>7}"
               f"  | paper min/mean/std/conv%   est_err/noise m  wind_err")
     print(header)
     results = []
     for name in names:
-        r = run_case(name, steps, params, options, problem, seed=seed)
+        recs = [run_steps(name, steps, params, replace(options, seed=sd), problem, seed=sd) for sd in seeds]
+        r = summarize(name, recs, options.time_budget_s)
         results.append(r)
         scen, wind = CASES[name]
         paper = table2[scen][str(round(math.hypot(*wind)))]
+        spread = (f"{r['converged_pct_seed_min']:7.1f}-{r['converged_pct_seed_max']:5.1f}" + " " * 1
+                  if multi else "")
         print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
               f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
-              f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}"
+              f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}{spread}"
               f"{r['mean_cpu_ms']:7.1f}{r['cpu_ms_per_iteration']:7.3f}"
               f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
               f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
@@ -194,9 +234,25 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
               flush=True)
     load1 = os.getloadavg()
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": steps, "build_s": build_s,
-            "load_average_start": list(load0), "load_average_end": list(load1),
+    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": steps, "seeds": seeds,
+            "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
             "time_budget_s": options.time_budget_s, "results": results}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``--seeds``: "N" means seeds 0..N-1, "a,b,c" those seeds (distinct, >= 0)."""
+    parts = [t.strip() for t in text.split(",") if t.strip()]
+    if not parts:
+        raise ValueError("no seeds given")
+    if len(parts) == 1 and "," not in text:
+        n = int(parts[0])
+        if n < 1:
+            raise ValueError("the number of seeds must be >= 1")
+        return list(range(n))
+    seeds = [int(t) for t in parts]
+    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ValueError("seeds must be distinct and >= 0")
+    return seeds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -210,7 +266,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare-lambda-d", type=float, default=None,
                     help="after the main table, run the cases again with this lambda_d (e.g. 50, the "
                          "smallest value found to converge >= 99 %% of steps) and print a second table")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of a single run (ignored with --seeds)")
+    ap.add_argument("--seeds", default=None,
+                    help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
+                         "simulation and restarts) and pool the statistics; prints the per-seed conv%% range")
     args = ap.parse_args(argv)
     if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
         os.environ["PLANNER_BENCH_REEXEC"] = "1"
@@ -223,15 +282,19 @@ def main(argv: list[str] | None = None) -> int:
     params = TrackingParams()
     if args.lambda_d is not None:
         params = replace(params, lambda_d=args.lambda_d)
-    options = SolverOptions(seed=args.seed)
+    try:
+        seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed]
+    except ValueError as exc:
+        ap.error(f"--seeds: {exc}")
+    options = SolverOptions(seed=seeds[0])
     table2, source = _table2()
     print(f"paper's Table 2 from {source}")
-    summary = _run_table(params, args.lambda_d_future, names, args.steps, args.seed, options, table2)
+    summary = _run_table(params, args.lambda_d_future, names, args.steps, seeds, options, table2)
     summary["paper_table2_source"] = source
     if args.compare_lambda_d is not None:
         print(f"\ncomparison (a deviation from Table 1): lambda_d = {args.compare_lambda_d}")
         summary["comparison"] = _run_table(replace(params, lambda_d=args.compare_lambda_d), None, names,
-                                           args.steps, args.seed, options, table2)
+                                           args.steps, seeds, options, table2)
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
     return 0
