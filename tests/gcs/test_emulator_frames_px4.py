@@ -75,14 +75,14 @@ async def test_positive_mavlink_roll_turns_right_and_the_planner_sees_psi_decrea
 
 async def test_px4_profile_prestreams_then_offboard(tmp_path: Path) -> None:
     """PX4: attitude + thrust setpoints streamed > 2 Hz for > 1 s before DO_SET_MODE(1, 6, 0), then
-    OFFBOARD held (no COM_OF_LOSS_T failsafe). Free run at 5x real time (faster, a loaded machine's
-    stalls become > 1 s gaps of vehicle time and trip the 1 s failsafe), not lockstep: in lockstep the
+    OFFBOARD held (no COM_OF_LOSS_T failsafe). Free run at 2.5x real time (at 5x, a 0.2 s stall of a
+    loaded machine is a 1 s gap of vehicle time and trips the 1 s failsafe), not lockstep: in lockstep the
     emulator applies input received between ticks at the next tick, so an aircraft in Hold sees the
     pre-stream as 1 Hz bursts and refuses OFFBOARD (reported to the emulator's owner)."""
     rig = Rig(
         tmp_path,
         duration_s=36.0,
-        real_time_factor=5.0,
+        real_time_factor=2.5,
         daemon_overrides={"engagement": {"profile": "px4"}},
         emulator_options={"profile": "px4", "lockstep": False},
     )
