@@ -49,10 +49,14 @@ about one iteration after it.
 Build once, solve many: :class:`MinMaxProblem` takes CasADi SX expressions, builds one CasADi Function
 returning (f, grad f, F, J, hess L) and one returning F, optionally compiles them to C with the system
 compiler (cached on disk by a hash of the generated source) and then solves from numpy warm starts.
+The solver's scalar loops (step-length ratios, curved-constraint roots, strict feasibility, the
+diagonal part of the condensed matrix) run as small C kernels built the same way (numpy twins with
+identical results when there is no compiler), on persistent buffers passed by cached address.
 """
 
 from __future__ import annotations
 
+import ctypes
 import enum
 import hashlib
 import math
@@ -307,6 +311,237 @@ def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Funct
             return None
 
 
+# -- small C kernels for the per-iteration scalar loops -----------------------------------------
+
+#: C source of the solver's scalar loops (step-length ratios, curved-constraint roots, the diagonal
+#: part of the condensed matrix, strict feasibility). Each reproduces its numpy fallback operation by
+#: operation (same IEEE double expressions in the same order; built with -ffp-contract=off so that no
+#: multiply-add is fused), so results are identical with or without a C compiler.
+_KERNEL_SOURCE = r"""
+#include <math.h>
+
+/* min over dx_i < 0 of -x_i / dx_i; INFINITY if there is none; NAN if a ratio is NAN (as numpy's min) */
+static double ratio(int n, const double *x, const double *dx) {
+    double best = INFINITY;
+    for (int i = 0; i < n; i++) {
+        if (dx[i] < 0.0) {
+            double r = -x[i] / dx[i];
+            if (r != r) return NAN;
+            if (r < best) best = r;
+        }
+    }
+    return best;
+}
+
+/* out[0] = ratio(f, jdv) (if jdv), out[1] = ratio(lam, dlam) (if dlam) */
+void mm_ratios(int n, const double *f, const double *jdv, const double *lam, const double *dlam,
+               double *out) {
+    out[0] = jdv ? ratio(n, f, jdv) : INFINITY;
+    out[1] = dlam ? ratio(n, lam, dlam) : INFINITY;
+}
+
+/* smallest positive root over the curved rows of F + t J dv - t^2 b, b = F + J dv - F(v + dv);
+   -1 if F(v + dv) is not finite, -2 if no row is curved, INFINITY if no positive root */
+double mm_curved(int n, const double *f, const double *jdv, const double *f1) {
+    for (int i = 0; i < n; i++)
+        if (!isfinite(f1[i])) return -1.0;
+    double t_min = INFINITY;
+    int curved = 0;
+    for (int i = 0; i < n; i++) {
+        double a = jdv[i], ff = f[i];
+        double bb = (ff + a) - f1[i];
+        if (!(bb > 1e-14 * (1.0 + fabs(ff)))) continue;
+        curved = 1;
+        double disc = a * a + 4.0 * bb * ff;
+        if (!(disc >= 0.0) || disc == INFINITY) continue;
+        disc = sqrt(disc);
+        double den = a > 0.0 ? 2.0 * bb : disc - a;
+        if (den == 0.0) continue;
+        double root = a > 0.0 ? (a + disc) / den : 2.0 * ff / den;
+        if (0.0 < root && root < t_min) t_min = root;
+    }
+    return curved ? t_min : -2.0;
+}
+
+/* W[c, c] -= sum over single-entry rows r of J (column c) of (J[r, c] sd[r]) J[r, c]; J[r, c] at
+   r row_stride + c col_stride, W row-major (n x n), work: n doubles (the per-column sums, accumulated
+   in the order of the entries, as numpy's bincount does) */
+void mm_condense_diag(int nnz, const long *rows, const long *cols, long row_stride, long col_stride,
+                      const double *jac, const double *sd, int n, double *w, double *work) {
+    for (int c = 0; c < n; c++) work[c] = 0.0;
+    for (int k = 0; k < nnz; k++) {
+        double val = jac[rows[k] * row_stride + cols[k] * col_stride];
+        work[cols[k]] += (val * sd[rows[k]]) * val;
+    }
+    for (int c = 0; c < n; c++) w[c * (long)n + c] -= work[c];
+}
+
+/* 1 if every f_i > 0 and finite, else 0 */
+int mm_positive(int n, const double *f) {
+    for (int i = 0; i < n; i++)
+        if (!(f[i] > 0.0) || f[i] == INFINITY) return 0;
+    return 1;
+}
+"""
+
+_KERNEL_FLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math")
+_KERNELS: ctypes.CDLL | None = None
+_KERNELS_TRIED = False
+
+
+def _load_kernels() -> ctypes.CDLL | None:
+    """Compile (once, cached on disk by a hash of the source like the CasADi functions) and load the C
+    kernels; None if there is no C compiler, compilation fails or $PLANNER_C_KERNELS is "0"."""
+    global _KERNELS, _KERNELS_TRIED
+    with _COMPILE_LOCK:
+        if _KERNELS_TRIED:
+            return _KERNELS
+        _KERNELS_TRIED = True
+        if os.environ.get("PLANNER_C_KERNELS", "1") == "0":
+            return None
+        compiler = shutil.which("gcc") or shutil.which("cc")
+        if compiler is None:
+            return None
+        digest = hashlib.sha256((_KERNEL_SOURCE + " ".join(_KERNEL_FLAGS)).encode()).hexdigest()[:20]
+        cache = compiled_cache_dir()
+        lib_path = cache / f"minmax_kernels_{digest}.so"
+        try:
+            if not lib_path.exists():
+                cache.mkdir(parents=True, exist_ok=True)
+                with tempfile.TemporaryDirectory() as tmp:
+                    src = Path(tmp) / "minmax_kernels.c"
+                    src.write_text(_KERNEL_SOURCE)
+                    tmp_lib = Path(tmp) / "out.so"
+                    cmd = [compiler, *_KERNEL_FLAGS, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
+                    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+                    fd, staged = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
+                    os.close(fd)
+                    shutil.copyfile(tmp_lib, staged)
+                    os.replace(staged, lib_path)
+            lib = ctypes.CDLL(str(lib_path))
+        except (OSError, subprocess.SubprocessError):
+            return None
+        ptr, c_int, c_double = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        lib.mm_ratios.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr]
+        lib.mm_ratios.restype = None
+        lib.mm_curved.argtypes = [c_int, ptr, ptr, ptr]
+        lib.mm_curved.restype = c_double
+        c_long = ctypes.c_long
+        lib.mm_condense_diag.argtypes = [c_int, ptr, ptr, c_long, c_long, ptr, ptr, c_int, ptr, ptr]
+        lib.mm_condense_diag.restype = None
+        lib.mm_positive.argtypes = [c_int, ptr]
+        lib.mm_positive.restype = c_int
+        _KERNELS = lib
+        return lib
+
+
+class _Kernels:
+    """The solver's scalar loops: the C kernels of :data:`_KERNEL_SOURCE` when they could be built,
+    else numpy code computing the same values (``use_c`` tells which). Arrays must be float64."""
+
+    def __init__(self, size: int, use_c: bool = True) -> None:
+        self._lib = _load_kernels() if use_c else None
+        self._out2 = np.zeros(2)
+        self._out2_p = self._out2.ctypes.data
+        # getting an array's address through numpy's ctypes interface costs ~3 us, copying ~100
+        # doubles ~0.8 us: registered (persistent, contiguous) arrays are passed by their cached
+        # address, others are copied into these slots first
+        self._slots = [np.zeros(max(size, 1)) for _ in range(4)]
+        self._slot_ptrs = [b.ctypes.data for b in self._slots]
+        self._known: dict[int, int] = {}
+        self._keep: list[NDArray[np.generic]] = []
+
+    @property
+    def use_c(self) -> bool:
+        return self._lib is not None
+
+    def register(self, *arrays: NDArray[np.generic]) -> None:
+        """Pass these (contiguous, kept alive here) arrays by their address from now on."""
+        for a in arrays:
+            if a.flags.c_contiguous or a.flags.f_contiguous:
+                self._known[id(a)] = a.ctypes.data
+                self._keep.append(a)
+
+    def _ptr(self, a: FloatArray, slot: int) -> int:
+        known = self._known.get(id(a))
+        if known is not None:
+            return known
+        buf = self._slots[slot]
+        if a.ndim != 1 or a.size > buf.size:
+            raise InvalidParameterError("kernel arguments must be vectors no longer than the slots")
+        buf[: a.size] = a
+        return self._slot_ptrs[slot]
+
+    def ratios(self, f: FloatArray, jdv: FloatArray | None, lam: FloatArray,
+               dlam: FloatArray | None) -> tuple[float, float]:
+        """(boundary of f + alpha jdv >= 0, boundary of lam + alpha dlam >= 0); inf for a None part."""
+        lib = self._lib
+        if lib is None:
+            return (_ratio(f, jdv) if jdv is not None else math.inf,
+                    _ratio(lam, dlam) if dlam is not None else math.inf)
+        lib.mm_ratios(f.size, self._ptr(f, 0), None if jdv is None else self._ptr(jdv, 1), self._ptr(lam, 2),
+                      None if dlam is None else self._ptr(dlam, 3), self._out2_p)
+        out = self._out2
+        return float(out[0]), float(out[1])
+
+    def curved(self, f: FloatArray, jdv: FloatArray, f1: FloatArray) -> float:
+        """Smallest positive root of the curved rows' quadratic model (:meth:`MinMaxProblem._curved_step`):
+        -1 if ``f1`` is not finite, -2 if no row is curved, inf if no root is positive."""
+        lib = self._lib
+        if lib is None:
+            return _curved_root_np(f, jdv, f1)
+        return float(lib.mm_curved(f.size, self._ptr(f, 0), self._ptr(jdv, 1), self._ptr(f1, 2)))
+
+    def positive(self, f: FloatArray) -> bool:
+        """True if every entry is > 0 and finite."""
+        lib = self._lib
+        if lib is None:
+            return bool((f > 0.0).all() and np.isfinite(f).all())
+        return bool(lib.mm_positive(f.size, self._ptr(f, 0)))
+
+    def condense_diag(self, rows: NDArray[np.intp], cols: NDArray[np.intp], jac: FloatArray, sd: FloatArray,
+                      w_mat: FloatArray, work: FloatArray) -> None:
+        """W[c, c] -= sum over the single-entry rows r (column c) of J[r, c]^2 sd[r], in place."""
+        n = w_mat.shape[0]
+        lib = self._lib
+        known = self._known
+        if lib is None or id(w_mat) not in known or id(rows) not in known or id(cols) not in known:
+            vals = jac[rows, cols]
+            diag = np.bincount(cols, weights=(vals * sd[rows]) * vals, minlength=n)
+            w_mat.flat[:: n + 1] -= diag
+            return
+        jp = known.get(id(jac))
+        if jp is None:
+            jp = jac.ctypes.data
+        rs, cs = jac.strides
+        lib.mm_condense_diag(rows.size, known[id(rows)], known[id(cols)], rs // 8, cs // 8, jp,
+                             self._ptr(sd, 0), n, known[id(w_mat)], self._ptr(work, 1))
+
+
+def _curved_root_np(big_f: FloatArray, jdv: FloatArray, f1: FloatArray) -> float:
+    """numpy twin of the C kernel mm_curved (same operations, same order)."""
+    if not np.isfinite(f1).all():
+        return -1.0
+    b = big_f + jdv - f1
+    curved = b > 1e-14 * (1.0 + np.abs(big_f))
+    if not curved.any():
+        return -2.0
+    # positive root of bb t^2 - a t - ff = 0, written to avoid cancellation (a handful of curved rows)
+    t_min = math.inf
+    for a, bb, ff in zip(jdv[curved].tolist(), b[curved].tolist(), big_f[curved].tolist(), strict=True):
+        disc = a * a + 4.0 * bb * ff
+        if not disc >= 0.0 or disc == math.inf:
+            continue
+        disc = math.sqrt(disc)
+        den = 2.0 * bb if a > 0.0 else disc - a
+        if den == 0.0:
+            continue
+        root = (a + disc) / den if a > 0.0 else 2.0 * ff / den
+        if 0.0 < root < t_min:
+            t_min = root
+    return t_min
+
+
 class _Evaluator:
     """Calls a CasADi Function through its buffer interface: numpy in, numpy out, no DM conversion.
 
@@ -434,6 +669,7 @@ class MinMaxProblem:
         except Exception as exc:  # casadi raises RuntimeError/TypeError with its own messages
             raise SolverBuildError(f"could not build the min-max functions: {exc}") from exc
         self._sign = sign
+        self._kern = _Kernels(max(m, self.n_u + self.n_z))
         self._init_structure(jac_rows, jac_cols, m)
         self.compiled = False
         if compile in ("c", "auto"):
@@ -450,6 +686,7 @@ class MinMaxProblem:
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
         self._schur_nc: FloatArray | None = None
+        self._lz_memo: tuple[float, FloatArray | None] | None = None
 
     def _init_structure(self, jac_rows: NDArray[np.intp], jac_cols: NDArray[np.intp], m: int) -> None:
         """Sparsity of J used by the condensed matrix and preallocated factorisation buffers.
@@ -463,8 +700,8 @@ class MinMaxProblem:
         n = self.n_u + self.n_z
         counts = np.bincount(jac_rows, minlength=m) if m else np.zeros(0, dtype=np.intp)
         single = counts[jac_rows] == 1
-        self._jd_rows = jac_rows[single]
-        self._jd_cols = jac_cols[single]
+        self._jd_rows = np.ascontiguousarray(jac_rows[single], dtype=np.intp)
+        self._jd_cols = np.ascontiguousarray(jac_cols[single], dtype=np.intp)
         multi_rows = np.flatnonzero(counts > 1)
         self._jm_rows = multi_rows
         if multi_rows.size:
@@ -473,7 +710,19 @@ class MinMaxProblem:
         else:
             self._jm_span = (0, 0)
         self._n_v = n
-        self._w_buf = np.zeros((n, n))
+        # Fortran order like the evaluator's Hessian (a plain copy) and the LAPACK buffers its blocks
+        # are copied into; W's values do not depend on the layout
+        self._w_buf = np.zeros((n, n), order="F")
+        self._diag_buf = np.zeros(n)
+        # per-iteration copies of the evaluator's outputs, and products, in persistent buffers
+        self._g_buf = np.zeros(n)
+        self._f_buf = np.zeros(m)
+        self._jac_buf = np.zeros((m, n))
+        self._sd_buf = np.zeros(m)
+        self._jdv0_buf = np.zeros(m)
+        self._jdv_buf = np.zeros(m)
+        self._kern.register(self._jd_rows, self._jd_cols, self._w_buf, self._diag_buf, self._f_buf,
+                            self._jac_buf, self._sd_buf, self._jdv0_buf, self._jdv_buf)
         self._lz_buf = np.zeros((self.n_z, self.n_z), order="F")
         self._zz_buf = np.zeros((self.n_z, self.n_z), order="F")
         self._ls_buf = np.zeros((self.n_u, self.n_u), order="F")
@@ -484,9 +733,7 @@ class MinMaxProblem:
         w_mat = self._w_buf
         np.copyto(w_mat, hess)
         if self._jd_rows.size:
-            vals = jac[self._jd_rows, self._jd_cols]
-            diag = np.bincount(self._jd_cols, weights=(vals * sd[self._jd_rows]) * vals, minlength=self._n_v)
-            w_mat.reshape(-1)[:: self._n_v + 1] -= diag
+            self._kern.condense_diag(self._jd_rows, self._jd_cols, jac, sd, w_mat, self._diag_buf)
         if self._jm_rows.size:
             c0, c1 = self._jm_span
             jm = jac[self._jm_rows, c0:c1]
@@ -591,9 +838,14 @@ class MinMaxProblem:
         curv_run = 0
         while True:
             out = self._kkt(v, lam, p)
-            g = out[1].copy()
-            big_f = out[2].copy()
-            jac = out[3].copy() if m else np.zeros((0, nu + nz))
+            # copies (the evaluator's outputs are overwritten by the next call) in persistent buffers,
+            # valid until the next iteration
+            g = self._g_buf
+            np.copyto(g, out[1])
+            big_f = self._f_buf
+            np.copyto(big_f, out[2])
+            jac = self._jac_buf
+            np.copyto(jac, out[3])
             hess = out[4]  # read only (W is formed in its own buffer) before the next kkt evaluation
             s_lam = sign * lam
             grad_l = g + jac.T @ s_lam
@@ -604,8 +856,14 @@ class MinMaxProblem:
                 break
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
             dscale = lam / big_f if m else np.zeros(0)
-            w_mat = self._condensed(hess, jac, sign * dscale) if m else hess
-            if st.curvature_steps and self.n_z and self.n_fz and self._zz_wrong(w_mat, st.eps_tolerance):
+            w_mat = self._condensed(hess, jac, np.multiply(sign, dscale, out=self._sd_buf)) if m else hess
+            self._lz_memo = None  # a new W: no factor of its -W_zz yet
+            # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
+            # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
+            zz_ok = (bool(self.n_z) and eps_z <= st.eps_tolerance
+                     and self._neg_wzz_factor(w_mat, eps_z) is not None)
+            if (st.curvature_steps and self.n_z and self.n_fz and not zz_ok
+                    and self._zz_wrong(w_mat, st.eps_tolerance)):
                 if iteration >= st.max_iterations:
                     status = MinMaxStatus.MAX_ITERATIONS
                     break
@@ -693,7 +951,7 @@ class MinMaxProblem:
             else:
                 sol = self._backsolve(factors, w_mat, rhs)
             dv0, dv1 = sol[:, 0], sol[:, 1]
-            jdv0 = jac @ dv0
+            jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
             if m and st.mu_schedule == "predictor":
                 # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
                 dlam_aff = -lam - dscale * jdv0
@@ -719,7 +977,7 @@ class MinMaxProblem:
                 slope = float(du @ (g[:nu] + jac[:, :nu].T @ (sign * lam)))
                 sgn = -1.0 if slope > 0.0 else 1.0
                 dv = dv + sgn * st.min_curvature_length * np.concatenate([du, dz_nc])
-            jdv = jac @ dv if m else np.zeros(0)
+            jdv = np.matmul(jac, dv, out=self._jdv_buf)
             dlam = mu * inv_f - lam - dscale * jdv
             # F(v + dv) for the final dv when already evaluated (reused by the curved-step rule and
             # the first backtracking trial instead of evaluating it again)
@@ -741,7 +999,7 @@ class MinMaxProblem:
                         break
                     corr = self._backsolve(factors, w_mat, (jac.T @ (sign * dscale * q)).reshape(-1, 1))[:, 0]
                     dv = dv + corr
-                    jdv = jac @ dv
+                    jdv = np.matmul(jac, dv, out=self._jdv_buf)
                     dlam = mu * inv_f - lam - dscale * (jdv + q)
             if m and st.separate_dual_step:
                 alpha = self._max_step(big_f, jdv, lam, None, st.fraction_to_boundary)
@@ -761,7 +1019,7 @@ class MinMaxProblem:
                     break
                 # v + 1.0 * dv is v + dv exactly, where F is known
                 f_new = f_full if alpha == 1.0 and f_full is not None else self._cons(v_new, p)[0]
-                if (f_new > 0.0).all() and np.isfinite(f_new).all():
+                if self._kern.positive(f_new):
                     ok = True
                     break
                 alpha *= 0.5
@@ -831,8 +1089,9 @@ class MinMaxProblem:
             if info == 0:
                 ev_top = float(w_top[0])
                 qt = np.ascontiguousarray(z_top[:, 0])
-                # floor as in "flip" (the infinity norm bounds the largest |eigenvalue|)
-                scale = 1.0 + float(np.abs(wzz).sum(axis=1).max())
+                # floor as in "flip" (the infinity norm bounds the largest |eigenvalue|; row sums of a
+                # C-ordered copy, summed in the same order whatever W's layout)
+                scale = 1.0 + float(np.abs(np.ascontiguousarray(wzz)).sum(axis=1).max())
                 shift = st.curvature_shift_factor * max(ev_top, 1e-6 * scale)
                 np.negative(wzz, out=a)
                 a.flat[:: self.n_z + 1] += shift
@@ -859,7 +1118,7 @@ class MinMaxProblem:
 
         def merit_of(ff: FloatArray, fval: float) -> float | None:
             # strictly feasible and finite: min > 0 fails on nan too, max < inf catches inf
-            if not (ff.min() > 0.0 and ff.max() < math.inf):
+            if not self._kern.positive(ff):
                 return None
             return fval + mu * float(np.log(ff[rows]).sum())
 
@@ -1014,13 +1273,21 @@ class MinMaxProblem:
         )
 
     def _neg_wzz_factor(self, w_mat: FloatArray, eps_z: float) -> FloatArray | None:
-        """Cholesky factor of -W_zz + eps_z I in a preallocated buffer, or None if not positive definite."""
+        """Cholesky factor of -W_zz + eps_z I in a preallocated buffer, or None if not positive definite.
+
+        The last answer is memoised per eps_z (``_solve`` clears it whenever W changes), so the inertia
+        test, the factorisation and its retries with another eps_u share one Cholesky."""
+        memo = self._lz_memo
+        if memo is not None and memo[0] == eps_z:
+            return memo[1]
         a = self._lz_buf
         nu = self.n_u
         np.negative(w_mat[nu:, nu:], out=a)
         if eps_z:
             a.flat[:: self.n_z + 1] += eps_z
-        return _chol_inplace(a)
+        lz = _chol_inplace(a)
+        self._lz_memo = (eps_z, lz)
+        return lz
 
     def _factor(
         self, w_mat: FloatArray, eps_u: float, eps_z: float
@@ -1119,36 +1386,19 @@ class MinMaxProblem:
         """
         if f1 is None:
             f1 = self._cons(v + dv, p)[0].copy()
-        if not np.isfinite(f1).all():
+        t_min = self._kern.curved(big_f, jdv, f1)
+        if t_min < 0.0:  # F(v + dv) not finite, or no curved row
             return 1.0, f1
-        b = big_f + jdv - f1
-        curved = b > 1e-14 * (1.0 + np.abs(big_f))
-        if not curved.any():
-            return 1.0, f1
-        # positive root of bb t^2 - a t - ff = 0, written to avoid cancellation (a handful of curved
-        # rows: a scalar loop is cheaper than numpy's per-call overhead and its error-state context)
-        t_min = math.inf
-        for a, bb, ff in zip(jdv[curved].tolist(), b[curved].tolist(), big_f[curved].tolist(), strict=True):
-            disc = a * a + 4.0 * bb * ff
-            if not disc >= 0.0 or disc == math.inf:
-                continue
-            disc = math.sqrt(disc)
-            den = 2.0 * bb if a > 0.0 else disc - a
-            if den == 0.0:
-                continue
-            root = (a + disc) / den if a > 0.0 else 2.0 * ff / den
-            if 0.0 < root < t_min:
-                t_min = root
         return min(1.0, tau * t_min), f1
 
-    @staticmethod
-    def _max_step(big_f: FloatArray, jdv: FloatArray | None, lam: FloatArray, dlam: FloatArray | None,
+    def _max_step(self, big_f: FloatArray, jdv: FloatArray | None, lam: FloatArray, dlam: FloatArray | None,
                   tau: float) -> float:
         """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0
         (``jdv`` / ``dlam`` None: that part is not limited)."""
+        r_f, r_lam = self._kern.ratios(big_f, jdv, lam, dlam)
         alpha = 1.0 / tau
         if jdv is not None:
-            alpha = min(alpha, _ratio(big_f, jdv))
+            alpha = min(alpha, r_f)
         if dlam is not None:
-            alpha = min(alpha, _ratio(lam, dlam))
+            alpha = min(alpha, r_lam)
         return min(1.0, tau * alpha)

@@ -258,3 +258,60 @@ def test_curvature_run_limit_stops_a_max_player_that_stays_convex(modification: 
     np.testing.assert_array_equal(same.z, free.z)
     with pytest.raises(ValueError, match="curvature_run_limit"):
         MinMaxSettings(curvature_run_limit=-1)
+
+
+def _kernel_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f = rng.uniform(1e-6, 2.0, n)
+    jdv = rng.normal(0.0, 1.0, n)
+    jdv[rng.random(n) < 0.2] = 0.0
+    # F(v + dv): some rows linear (exact), some curved (below the linearisation), some above
+    f1 = f + jdv - rng.choice([0.0, 1.0, -1.0], n) * rng.uniform(0.0, 2.0, n)
+    return f, jdv, f1
+
+
+def test_c_kernels_reproduce_their_numpy_twins_bitwise() -> None:
+    """The compiled scalar loops (if gcc is available) give exactly the numpy fallback's answers."""
+    from planner.minmax import _Kernels, _load_kernels
+
+    if _load_kernels() is None:
+        pytest.skip("no C compiler: only the numpy kernels exist")
+    ck, nk = _Kernels(64), _Kernels(64, use_c=False)
+    assert ck.use_c
+    assert not nk.use_c
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(1, 64))
+        f, jdv, f1 = _kernel_inputs(rng, n)
+        lam = rng.uniform(1e-8, 3.0, n)
+        dlam = rng.normal(0.0, 1.0, n)
+        assert ck.ratios(f, jdv, lam, dlam) == nk.ratios(f, jdv, lam, dlam)
+        assert ck.ratios(f, None, lam, dlam) == nk.ratios(f, None, lam, dlam)
+        assert ck.curved(f, jdv, f1) == nk.curved(f, jdv, f1)
+        assert ck.positive(f1) == nk.positive(f1)
+    # the special answers: not finite, no curved row, no negative direction
+    f, jdv, _ = _kernel_inputs(rng, 10)
+    bad = f.copy()
+    bad[3] = np.inf
+    assert ck.curved(f, jdv, bad) == nk.curved(f, jdv, bad) == -1.0
+    assert ck.curved(f, jdv, f + jdv) == nk.curved(f, jdv, f + jdv) == -2.0
+    assert ck.ratios(f, np.abs(jdv), f, np.abs(jdv)) == (np.inf, np.inf)
+    assert not ck.positive(bad)
+    bad[3] = np.nan
+    assert not ck.positive(bad)
+    # the diagonal part of J^T diag(sd) J for single-entry rows, against the dense product
+    m, n = 30, 12
+    rows = np.arange(m, dtype=np.intp)
+    cols = rng.integers(0, n, m).astype(np.intp)
+    jac = np.zeros((m, n))
+    jac[rows, cols] = rng.normal(size=m)
+    sd = rng.normal(size=m)
+    for order in ("C", "F"):
+        w_c, w_n = rng.normal(size=(n, n)), None
+        w_c = np.array(w_c, order=order)
+        w_n = w_c.copy(order=order)
+        expect = w_c - jac.T @ (sd[:, None] * jac)
+        ck.register(rows, cols, w_c)
+        ck.condense_diag(rows, cols, jac, sd, w_c, np.zeros(n))
+        nk.condense_diag(rows, cols, jac, sd, w_n, np.zeros(n))
+        assert np.array_equal(w_c, w_n)
+        np.testing.assert_allclose(w_c, expect, rtol=1e-12, atol=1e-12)
