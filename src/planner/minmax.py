@@ -1111,10 +1111,10 @@ class MinMaxProblem:
             gq = float(qg[-1])
         tau = st.fraction_to_boundary
 
+        fz_c = np.ascontiguousarray(fz)
+
         def boundary(d: FloatArray) -> float:
-            jd = jz @ d
-            neg = jd < 0.0
-            return float((-fz[neg] / jd[neg]).min()) if neg.any() else math.inf
+            return self._kern.ratios(fz_c, jz @ d, fz_c, None)[0]
 
         def merit_of(ff: FloatArray, fval: float) -> float | None:
             # strictly feasible and finite: min > 0 fails on nan too, max < inf catches inf
