@@ -315,3 +315,33 @@ def test_c_kernels_reproduce_their_numpy_twins_bitwise() -> None:
         nk.condense_diag(rows, cols, jac, sd, w_n, np.zeros(n))
         assert np.array_equal(w_c, w_n)
         np.testing.assert_allclose(w_c, expect, rtol=1e-12, atol=1e-12)
+
+
+def test_solves_with_and_without_c_kernels_are_identical() -> None:
+    """Same iterates, bit for bit, whether the scalar loops run compiled or as numpy (a second
+    implementation): on a problem with curved constraints of both players and max-player curvature
+    steps (convex in z near the start)."""
+    from planner.minmax import _Kernels, _load_kernels
+
+    if _load_kernels() is None:
+        pytest.skip("no C compiler: only the numpy kernels exist")
+    u, z = ca.SX.sym("u", 3), ca.SX.sym("z", 4)
+    f = ca.sumsqr(u) + 0.3 * ca.sumsqr(z) - 0.8 * ca.sumsqr(z[:2]) + u[0] * z[1] * z[2] + ca.sin(u[1]) * z[3]
+    fu = ca.vertcat(1 - u, 1 + u, 2 - u[0] * u[2])
+    fz = ca.vertcat(1 - z, 1 + z, 3 - ca.sumsqr(z[1:3]) - u[1] * z[1], 2 - z[2] * z[3])
+    with_c = MinMaxProblem(u, z, f, fu, fz, compile="none")
+    numpy_only = MinMaxProblem(u, z, f, fu, fz, compile="none")
+    numpy_only._kern = _Kernels(numpy_only.n_fu + numpy_only.n_fz + 7, use_c=False)
+    assert with_c._kern.use_c
+    rng = np.random.default_rng(5)
+    curvature_steps = 0
+    for _ in range(6):
+        u0, z0 = rng.uniform(-0.4, 0.4, 3), rng.uniform(-0.4, 0.4, 4)
+        a = with_c.solve(u0, z0, record_history=True)
+        b = numpy_only.solve(u0, z0, record_history=True)
+        assert a.status is b.status
+        assert a.iterations == b.iterations
+        for x, y in ((a.u, b.u), (a.z, b.z), (a.lambda_u, b.lambda_u), (a.lambda_z, b.lambda_z)):
+            assert np.array_equal(x, y)
+        curvature_steps += sum(1 for h in a.history if not np.isnan(h[3]) and h[3] < 0.0)
+    assert curvature_steps > 0  # the curvature-step path was exercised
