@@ -376,6 +376,80 @@ void mm_condense_diag(int nnz, const long *rows, const long *cols, long row_stri
     for (int c = 0; c < n; c++) w[c * (long)n + c] -= work[c];
 }
 
+/* top of an iteration: dscale = lam / F, sd = sign dscale, inv_f = 1 / F (m rows); out[0] = max |g_l|
+   (n entries), out[1] = max lam F, out[2] = 1 if the nh entries of hess are finite (maxima are NAN if
+   an entry is NAN, as numpy's) */
+void mm_top(int m, const double *lam, const double *f, const double *sign, double *dscale, double *sd,
+            double *inv_f, int n, const double *grad_l, long nh, const double *hess, double *out) {
+    double gmax = -INFINITY, cmax = -INFINITY;
+    int gnan = 0, cnan = 0;
+    for (int i = 0; i < n; i++) {
+        double a = fabs(grad_l[i]);
+        if (a != a) gnan = 1; else if (a > gmax) gmax = a;
+    }
+    for (int i = 0; i < m; i++) {
+        double c = lam[i] * f[i];
+        if (c != c) cnan = 1; else if (c > cmax) cmax = c;
+        dscale[i] = lam[i] / f[i];
+        sd[i] = sign[i] * dscale[i];
+        inv_f[i] = 1.0 / f[i];
+    }
+    int finite = 1;
+    for (long i = 0; i < nh; i++)
+        if (!isfinite(hess[i])) { finite = 0; break; }
+    out[0] = gnan ? NAN : gmax;
+    out[1] = cnan ? NAN : cmax;
+    out[2] = finite;
+}
+
+/* predictor: dlam_aff = -lam - dscale jdv0; out[0], out[1] = the ratios of (f, jdv0) and (lam, dlam_aff) */
+void mm_affine(int m, const double *lam, const double *f, const double *dscale, const double *jdv0,
+               double *dlam_aff, double *out) {
+    for (int i = 0; i < m; i++) dlam_aff[i] = -lam[i] - dscale[i] * jdv0[i];
+    out[0] = ratio(m, f, jdv0);
+    out[1] = ratio(m, lam, dlam_aff);
+}
+
+/* x + a dx for two pairs (the affine point of the predictor) */
+void mm_axpy2(int m, double a, const double *x1, const double *dx1, double *o1, const double *x2,
+              const double *dx2, double *o2) {
+    for (int i = 0; i < m; i++) { o1[i] = x1[i] + a * dx1[i]; o2[i] = x2[i] + a * dx2[i]; }
+}
+
+/* dlam = mu inv_f - lam - dscale (jdv [+ q]) */
+void mm_dlam(int m, double mu, const double *inv_f, const double *lam, const double *dscale,
+             const double *jdv, const double *q, double *dlam) {
+    if (q)
+        for (int i = 0; i < m; i++) dlam[i] = mu * inv_f[i] - lam[i] - dscale[i] * (jdv[i] + q[i]);
+    else
+        for (int i = 0; i < m; i++) dlam[i] = mu * inv_f[i] - lam[i] - dscale[i] * jdv[i];
+}
+
+/* second-order correction: q = F(v + dv) - F - J dv where below -0.1 F, else 0; sdq = sd q;
+   returns -1 if F(v + dv) is not finite, 1 if some q != 0, else 0 */
+int mm_soc(int m, const double *f1, const double *f, const double *jdv, const double *sd, double *q,
+           double *sdq) {
+    for (int i = 0; i < m; i++)
+        if (!isfinite(f1[i])) return -1;
+    int any = 0;
+    for (int i = 0; i < m; i++) {
+        double qi = f1[i] - f[i] - jdv[i];
+        qi = qi < -0.1 * f[i] ? qi : 0.0;
+        if (qi != 0.0) any = 1;
+        q[i] = qi;
+        sdq[i] = sd[i] * qi;
+    }
+    return any;
+}
+
+/* lam + a dlam, floored at 1e-300 (NAN kept, as numpy's maximum) */
+void mm_lam_update(int m, double a, const double *lam, const double *dlam, double *out) {
+    for (int i = 0; i < m; i++) {
+        double x = lam[i] + a * dlam[i];
+        out[i] = (x != x || x > 1e-300) ? x : 1e-300;
+    }
+}
+
 /* 1 if every f_i > 0 and finite, else 0 */
 int mm_positive(int n, const double *f) {
     for (int i = 0; i < n; i++)
@@ -421,16 +495,27 @@ def _load_kernels() -> ctypes.CDLL | None:
             lib = ctypes.CDLL(str(lib_path))
         except (OSError, subprocess.SubprocessError):
             return None
-        ptr, c_int, c_double = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        ptr, c_int, c_double, c_long = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_long
         lib.mm_ratios.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr]
         lib.mm_ratios.restype = None
         lib.mm_curved.argtypes = [c_int, ptr, ptr, ptr]
         lib.mm_curved.restype = c_double
-        c_long = ctypes.c_long
         lib.mm_condense_diag.argtypes = [c_int, ptr, ptr, c_long, c_long, ptr, ptr, c_int, ptr, ptr]
         lib.mm_condense_diag.restype = None
         lib.mm_positive.argtypes = [c_int, ptr]
         lib.mm_positive.restype = c_int
+        lib.mm_top.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr, ptr, c_int, ptr, c_long, ptr, ptr]
+        lib.mm_top.restype = None
+        lib.mm_affine.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr, ptr]
+        lib.mm_affine.restype = None
+        lib.mm_axpy2.argtypes = [c_int, c_double, ptr, ptr, ptr, ptr, ptr, ptr]
+        lib.mm_axpy2.restype = None
+        lib.mm_dlam.argtypes = [c_int, c_double, ptr, ptr, ptr, ptr, ptr, ptr]
+        lib.mm_dlam.restype = None
+        lib.mm_soc.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr, ptr]
+        lib.mm_soc.restype = c_int
+        lib.mm_lam_update.argtypes = [c_int, c_double, ptr, ptr, ptr]
+        lib.mm_lam_update.restype = None
         _KERNELS = lib
         return lib
 
@@ -443,6 +528,8 @@ class _Kernels:
         self._lib = _load_kernels() if use_c else None
         self._out2 = np.zeros(2)
         self._out2_p = self._out2.ctypes.data
+        self._out3 = np.zeros(3)
+        self._out3_p = self._out3.ctypes.data
         # getting an array's address through numpy's ctypes interface costs ~3 us, copying ~100
         # doubles ~0.8 us: registered (persistent, contiguous) arrays are passed by their cached
         # address, others are copied into these slots first
@@ -466,11 +553,22 @@ class _Kernels:
         known = self._known.get(id(a))
         if known is not None:
             return known
+        if slot < 0:
+            raise InvalidParameterError("kernel outputs must be registered buffers")
         buf = self._slots[slot]
         if a.ndim != 1 or a.size > buf.size:
             raise InvalidParameterError("kernel arguments must be vectors no longer than the slots")
         buf[: a.size] = a
         return self._slot_ptrs[slot]
+
+    def _address(self, a: NDArray[np.generic]) -> int:
+        """Address of a contiguous array (cached if registered; only the set of entries is read)."""
+        known = self._known.get(id(a))
+        if known is not None:
+            return known
+        if not (a.flags.c_contiguous or a.flags.f_contiguous) or a.dtype != np.float64:
+            raise InvalidParameterError("kernel matrices must be contiguous float64")
+        return int(a.ctypes.data)
 
     def ratios(self, f: FloatArray, jdv: FloatArray | None, lam: FloatArray,
                dlam: FloatArray | None) -> tuple[float, float]:
@@ -498,6 +596,80 @@ class _Kernels:
         if lib is None:
             return bool((f > 0.0).all() and np.isfinite(f).all())
         return bool(lib.mm_positive(f.size, self._ptr(f, 0)))
+
+    def top(self, lam: FloatArray, f: FloatArray, sign: FloatArray, grad_l: FloatArray, hess_buf: FloatArray,
+            dscale: FloatArray, sd: FloatArray, inv_f: FloatArray) -> tuple[float, float, bool]:
+        """dscale = lam / F, sd = sign dscale, inv_f = 1 / F (in place); returns (max |grad_l|,
+        max lam F, whether every entry of ``hess_buf`` is finite). Needs m > 0 and n > 0."""
+        lib = self._lib
+        if lib is None:
+            np.divide(lam, f, out=dscale)
+            np.multiply(sign, dscale, out=sd)
+            np.divide(1.0, f, out=inv_f)
+            return (float(np.abs(grad_l).max()), float((lam * f).max()), bool(np.isfinite(hess_buf).all()))
+        lib.mm_top(f.size, self._ptr(lam, 0), self._ptr(f, 1), self._ptr(sign, 2), self._ptr(dscale, -1),
+                   self._ptr(sd, -1), self._ptr(inv_f, -1), grad_l.size, self._ptr(grad_l, 3), hess_buf.size,
+                   self._address(hess_buf), self._out3_p)
+        out = self._out3
+        return float(out[0]), float(out[1]), bool(out[2] != 0.0)
+
+    def affine(self, lam: FloatArray, f: FloatArray, dscale: FloatArray, jdv0: FloatArray,
+               dlam_aff: FloatArray) -> tuple[float, float]:
+        """dlam_aff = -lam - dscale jdv0 (in place); returns the ratios of (F, jdv0) and (lam, dlam_aff)."""
+        lib = self._lib
+        if lib is None:
+            np.copyto(dlam_aff, -lam - dscale * jdv0)
+            return _ratio(f, jdv0), _ratio(lam, dlam_aff)
+        lib.mm_affine(f.size, self._ptr(lam, 0), self._ptr(f, 1), self._ptr(dscale, 2), self._ptr(jdv0, 3),
+                      self._ptr(dlam_aff, -1), self._out2_p)
+        out = self._out2
+        return float(out[0]), float(out[1])
+
+    def axpy2(self, a: float, x1: FloatArray, dx1: FloatArray, o1: FloatArray, x2: FloatArray,
+              dx2: FloatArray, o2: FloatArray) -> None:
+        """o1 = x1 + a dx1, o2 = x2 + a dx2 (in place)."""
+        lib = self._lib
+        if lib is None:
+            np.copyto(o1, x1 + a * dx1)
+            np.copyto(o2, x2 + a * dx2)
+            return
+        lib.mm_axpy2(x1.size, a, self._ptr(x1, 0), self._ptr(dx1, 1), self._ptr(o1, -1), self._ptr(x2, 2),
+                     self._ptr(dx2, 3), self._ptr(o2, -1))
+
+    def dlam(self, mu: float, inv_f: FloatArray, lam: FloatArray, dscale: FloatArray, jdv: FloatArray,
+             q: FloatArray | None, out: FloatArray) -> FloatArray:
+        """out = mu inv_f - lam - dscale (jdv [+ q]) (in place); returns out."""
+        lib = self._lib
+        if lib is None:
+            np.copyto(out, mu * inv_f - lam - dscale * (jdv if q is None else jdv + q))
+            return out
+        lib.mm_dlam(lam.size, mu, self._ptr(inv_f, 0), self._ptr(lam, 1), self._ptr(dscale, 2),
+                    self._ptr(jdv, 3), None if q is None else self._ptr(q, -1), self._ptr(out, -1))
+        return out
+
+    def soc(self, f1: FloatArray, f: FloatArray, jdv: FloatArray, sd: FloatArray, q: FloatArray,
+            sdq: FloatArray) -> int:
+        """q = F(v + dv) - F - J dv where < -0.1 F else 0, sdq = sd q (in place); -1 if F(v + dv) is not
+        finite, 1 if some q != 0, else 0."""
+        lib = self._lib
+        if lib is None:
+            if not np.isfinite(f1).all():
+                return -1
+            qq = f1 - f - jdv
+            np.copyto(q, np.where(qq < -0.1 * f, qq, 0.0))
+            np.multiply(sd, q, out=sdq)
+            return 1 if q.any() else 0
+        return int(lib.mm_soc(f.size, self._ptr(f1, 0), self._ptr(f, 1), self._ptr(jdv, 2), self._ptr(sd, 3),
+                              self._ptr(q, -1), self._ptr(sdq, -1)))
+
+    def lam_update(self, a: float, lam: FloatArray, dlam: FloatArray, out: FloatArray) -> FloatArray:
+        """out = max(lam + a dlam, 1e-300) (``out`` not ``lam``); returns out."""
+        lib = self._lib
+        if lib is None:
+            np.copyto(out, np.maximum(lam + a * dlam, 1e-300))
+            return out
+        lib.mm_lam_update(lam.size, a, self._ptr(lam, 0), self._ptr(dlam, 1), self._ptr(out, -1))
+        return out
 
     def condense_diag(self, rows: NDArray[np.intp], cols: NDArray[np.intp], jac: FloatArray, sd: FloatArray,
                       w_mat: FloatArray, work: FloatArray) -> None:
@@ -565,6 +737,11 @@ class _Evaluator:
             self._outs.append(out)
             self._views.append(out.T if cols > 1 else out.reshape(-1))
 
+    @property
+    def outputs(self) -> list[FloatArray]:
+        """The persistent output arrays, as returned by each call (contiguous, overwritten by the next)."""
+        return self._views
+
     def __call__(self, *args: FloatArray) -> list[FloatArray]:
         for dst, src in zip(self._args, args, strict=True):
             dst[:] = src
@@ -594,6 +771,16 @@ def _trsolve(lower: FloatArray, b: FloatArray, trans: int = 0) -> FloatArray:
     if info != 0:
         raise np.linalg.LinAlgError("singular triangular factor")
     return x  # type: ignore[no-any-return]
+
+
+def _step_length(r_f: float, r_lam: float, tau: float, use_f: bool, use_lam: bool) -> float:
+    """tau times the largest alpha in (0, 1/tau] within the boundary ratios used (see ``_max_step``)."""
+    alpha = 1.0 / tau
+    if use_f:
+        alpha = min(alpha, r_f)
+    if use_lam:
+        alpha = min(alpha, r_lam)
+    return min(1.0, tau * alpha)
 
 
 def _ratio(x: FloatArray, dx: FloatArray) -> float:
@@ -683,6 +870,9 @@ class MinMaxProblem:
             raise InvalidParameterError(f"unknown compile mode {compile!r}")
         self._kkt = _Evaluator(kkt)
         self._cons = _Evaluator(cons)
+        # the evaluators' persistent outputs: the Hessian (its finiteness test) and F(v)
+        self._hess_raw = self._kkt.outputs[4]
+        self._kern.register(self._sign, self._hess_raw, self._cons.outputs[0])
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
         self._schur_nc: FloatArray | None = None
@@ -721,6 +911,19 @@ class MinMaxProblem:
         self._sd_buf = np.zeros(m)
         self._jdv0_buf = np.zeros(m)
         self._jdv_buf = np.zeros(m)
+        self._gl_buf = np.zeros(n)
+        self._dscale_buf = np.zeros(m)
+        self._inv_f_buf = np.zeros(m)
+        self._dlam_aff_buf = np.zeros(m)
+        self._aff_lam_buf = np.zeros(m)
+        self._aff_f_buf = np.zeros(m)
+        self._dlam_buf = np.zeros(m)
+        self._q_buf = np.zeros(m)
+        self._sdq_buf = np.zeros(m)
+        self._lam_bufs = (np.zeros(m), np.zeros(m))
+        self._kern.register(self._gl_buf, self._dscale_buf, self._inv_f_buf, self._dlam_aff_buf,
+                            self._aff_lam_buf, self._aff_f_buf, self._dlam_buf, self._q_buf, self._sdq_buf,
+                            *self._lam_bufs)
         self._kern.register(self._jd_rows, self._jd_cols, self._w_buf, self._diag_buf, self._f_buf,
                             self._jac_buf, self._sd_buf, self._jdv0_buf, self._jdv_buf)
         self._lz_buf = np.zeros((self.n_z, self.n_z), order="F")
@@ -814,6 +1017,7 @@ class MinMaxProblem:
         nu, nz = self.n_u, self.n_z
         m = self.n_fu + self.n_fz
         sign = self._sign
+        kern = self._kern
         v = np.concatenate([np.asarray(u0, float).reshape(-1), np.asarray(z0, float).reshape(-1)])
         if v.shape != (nu + nz,):
             raise InvalidParameterError(f"u0, z0 must have lengths {nu}, {nz}")
@@ -848,15 +1052,24 @@ class MinMaxProblem:
             np.copyto(jac, out[3])
             hess = out[4]  # read only (W is formed in its own buffer) before the next kkt evaluation
             s_lam = sign * lam
-            grad_l = g + jac.T @ s_lam
-            grad_norm = float(np.abs(grad_l).max()) if grad_l.size else 0.0
-            comp = float((lam * big_f).max()) if m else 0.0
-            if not (math.isfinite(grad_norm) and math.isfinite(comp) and np.isfinite(hess).all()):
+            grad_l = np.add(g, np.matmul(jac.T, s_lam, out=self._gl_buf), out=self._gl_buf)
+            if m and grad_l.size:
+                # dscale = lam / F, sd = S dscale, inv_f = 1 / F into their buffers, and the norms
+                dscale, inv_f = self._dscale_buf, self._inv_f_buf
+                grad_norm, comp, hess_ok = kern.top(lam, big_f, sign, grad_l, self._hess_raw, dscale,
+                                                    self._sd_buf, inv_f)
+            else:
+                grad_norm = float(np.abs(grad_l).max()) if grad_l.size else 0.0
+                comp = float((lam * big_f).max()) if m else 0.0
+                hess_ok = bool(np.isfinite(hess).all())
+                dscale = lam / big_f if m else np.zeros(0)
+                inv_f = 1.0 / big_f if m else np.zeros(0)
+                np.multiply(sign, dscale, out=self._sd_buf)
+            if not (math.isfinite(grad_norm) and math.isfinite(comp) and hess_ok):
                 status = MinMaxStatus.NON_FINITE
                 break
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
-            dscale = lam / big_f if m else np.zeros(0)
-            w_mat = self._condensed(hess, jac, np.multiply(sign, dscale, out=self._sd_buf)) if m else hess
+            w_mat = self._condensed(hess, jac, self._sd_buf) if m else hess
             self._lz_memo = None  # a new W: no factor of its -W_zz yet
             # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
             # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
@@ -932,12 +1145,10 @@ class MinMaxProblem:
                     continue
             # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
             if m:
-                inv_f = 1.0 / big_f
                 rhs = np.empty((nu + nz, 2))
                 rhs[:, 0] = -g
                 rhs[:, 1] = -(jac.T @ (sign * inv_f))
             else:
-                inv_f = np.zeros(0)
                 rhs = np.empty((nu + nz, 2))
                 rhs[:, 0] = -g
                 rhs[:, 1] = 0.0
@@ -954,10 +1165,11 @@ class MinMaxProblem:
             jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
             if m and st.mu_schedule == "predictor":
                 # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
-                dlam_aff = -lam - dscale * jdv0
-                a_aff = self._max_step(big_f, jdv0, lam, dlam_aff, 1.0)
+                dlam_aff = self._dlam_aff_buf
+                a_aff = _step_length(*kern.affine(lam, big_f, dscale, jdv0, dlam_aff), 1.0, True, True)
                 gap = float(lam @ big_f) / m
-                gap_aff = float((lam + a_aff * dlam_aff) @ (big_f + a_aff * jdv0)) / m
+                kern.axpy2(a_aff, lam, dlam_aff, self._aff_lam_buf, big_f, jdv0, self._aff_f_buf)
+                gap_aff = float(self._aff_lam_buf @ self._aff_f_buf) / m
                 sigma = min(1.0, max(0.0, gap_aff / gap)) ** 3 if gap > 0 else 0.0
                 mu_new = max(st.mu_min, sigma * gap)
                 if st.hold_mu_on_escape and (u_mod > st.eps_tolerance or eps_u > st.eps_tolerance
@@ -978,7 +1190,7 @@ class MinMaxProblem:
                 sgn = -1.0 if slope > 0.0 else 1.0
                 dv = dv + sgn * st.min_curvature_length * np.concatenate([du, dz_nc])
             jdv = np.matmul(jac, dv, out=self._jdv_buf)
-            dlam = mu * inv_f - lam - dscale * jdv
+            dlam = kern.dlam(mu, inv_f, lam, dscale, jdv, None, self._dlam_buf) if m else np.zeros(0)
             # F(v + dv) for the final dv when already evaluated (reused by the curved-step rule and
             # the first backtracking trial instead of evaluating it again)
             f_full: FloatArray | None = None
@@ -989,21 +1201,18 @@ class MinMaxProblem:
                 # instead of along its tangent.
                 for _ in range(st.second_order_corrections):
                     f1 = self._cons(v + dv, p)[0]
-                    if not np.isfinite(f1).all():
-                        f_full = f1.copy()
+                    # q (rows below -0.1 F kept) and S (lam / F) q into their buffers
+                    if kern.soc(f1, big_f, jdv, self._sd_buf, self._q_buf, self._sdq_buf) <= 0:
+                        f_full = f1.copy()  # not finite, or no correction needed
                         break
-                    q = f1 - big_f - jdv
-                    q = np.where(q < -0.1 * big_f, q, 0.0)
-                    if not q.any():
-                        f_full = f1.copy()
-                        break
-                    corr = self._backsolve(factors, w_mat, (jac.T @ (sign * dscale * q)).reshape(-1, 1))[:, 0]
+                    corr = self._backsolve(factors, w_mat, (jac.T @ self._sdq_buf).reshape(-1, 1))[:, 0]
                     dv = dv + corr
                     jdv = np.matmul(jac, dv, out=self._jdv_buf)
-                    dlam = mu * inv_f - lam - dscale * (jdv + q)
+                    dlam = kern.dlam(mu, inv_f, lam, dscale, jdv, self._q_buf, self._dlam_buf)
             if m and st.separate_dual_step:
-                alpha = self._max_step(big_f, jdv, lam, None, st.fraction_to_boundary)
-                alpha_dual = self._max_step(big_f, None, lam, dlam, st.fraction_to_boundary)
+                r_f, r_lam = kern.ratios(big_f, jdv, lam, dlam)
+                alpha = _step_length(r_f, r_lam, st.fraction_to_boundary, True, False)
+                alpha_dual = _step_length(r_f, r_lam, st.fraction_to_boundary, False, True)
             else:
                 alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
                 alpha_dual = -1.0
@@ -1027,9 +1236,12 @@ class MinMaxProblem:
                 status = MinMaxStatus.LINE_SEARCH_FAILURE
                 break
             v = v_new
-            lam = lam + (alpha if alpha_dual < 0.0 else alpha_dual) * dlam
             if m:
-                lam = np.maximum(lam, 1e-300)
+                # max(lam + a dlam, 1e-300) into the multiplier buffer that lam is not
+                lam_out = self._lam_bufs[1] if lam is self._lam_bufs[0] else self._lam_bufs[0]
+                lam = kern.lam_update(alpha if alpha_dual < 0.0 else alpha_dual, lam, dlam, lam_out)
+            else:
+                lam = lam + (alpha if alpha_dual < 0.0 else alpha_dual) * dlam
                 if st.multiplier_safeguard > 1.0:
                     f_now = self._cons(v, p)[0]
                     kap = st.multiplier_safeguard
@@ -1396,9 +1608,4 @@ class MinMaxProblem:
         """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0
         (``jdv`` / ``dlam`` None: that part is not limited)."""
         r_f, r_lam = self._kern.ratios(big_f, jdv, lam, dlam)
-        alpha = 1.0 / tau
-        if jdv is not None:
-            alpha = min(alpha, r_f)
-        if dlam is not None:
-            alpha = min(alpha, r_lam)
-        return min(1.0, tau * alpha)
+        return _step_length(r_f, r_lam, tau, jdv is not None, dlam is not None)

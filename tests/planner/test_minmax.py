@@ -275,7 +275,7 @@ def test_c_kernels_reproduce_their_numpy_twins_bitwise() -> None:
 
     if _load_kernels() is None:
         pytest.skip("no C compiler: only the numpy kernels exist")
-    ck, nk = _Kernels(64), _Kernels(64, use_c=False)
+    ck, nk = _Kernels(80), _Kernels(80, use_c=False)
     assert ck.use_c
     assert not nk.use_c
     rng = np.random.default_rng(7)
@@ -288,6 +288,36 @@ def test_c_kernels_reproduce_their_numpy_twins_bitwise() -> None:
         assert ck.ratios(f, None, lam, dlam) == nk.ratios(f, None, lam, dlam)
         assert ck.curved(f, jdv, f1) == nk.curved(f, jdv, f1)
         assert ck.positive(f1) == nk.positive(f1)
+        # the fused elementwise kernels (outputs in registered buffers)
+        sign = np.where(rng.random(n) < 0.3, -1.0, 1.0)
+        grad = rng.normal(size=n + 3)
+        hess = rng.normal(size=(5, 5))
+        if rng.random() < 0.2:
+            hess[2, 3] = np.inf
+        res = []
+        for k in (ck, nk):
+            bufs = [np.zeros(n) for _ in range(11)]
+            k.register(*bufs)
+            dscale, sd, inv_f, daff, o1, o2, dl, q, sdq, dl2, new_lam = bufs
+            top = k.top(lam, f, sign, grad, hess, dscale, sd, inv_f)
+            aff = k.affine(lam, f, dscale, jdv, daff)
+            k.axpy2(0.37, lam, daff, o1, f, jdv, o2)
+            k.dlam(0.01, inv_f, lam, dscale, jdv, None, dl)
+            flag = k.soc(f1, f, jdv, sd, q, sdq)
+            k.dlam(0.01, inv_f, lam, dscale, jdv, q, dl2)
+            k.lam_update(0.9, lam, dlam, new_lam)
+            res.append((top, aff, flag, bufs, dl2, new_lam))
+        (ta, aa, fa, ba, da, la), (tb, ab, fb, bb, db, lb) = res
+        assert ta == tb
+        assert aa == ab
+        assert fa == fb
+        for x, y in zip(ba, bb, strict=True):
+            assert np.array_equal(x, y)
+        assert np.array_equal(da, db)
+        assert np.array_equal(la, lb)
+        np.testing.assert_array_equal(ba[0], lam / f)
+        assert ta[0] == np.abs(grad).max()
+        assert ta[2] == bool(np.isfinite(hess).all())
     # the special answers: not finite, no curved row, no negative direction
     f, jdv, _ = _kernel_inputs(rng, 10)
     bad = f.copy()
