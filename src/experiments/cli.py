@@ -26,6 +26,7 @@ from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
+from gcs.config import PlannerConfig
 
 __all__ = ["main", "parse_seeds"]
 
@@ -83,7 +84,7 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                         "(default: %(default)s)")
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
-                        "50; the paper's Table 1 uses 10)")
+                        f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -136,7 +137,8 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "airframe": options.airframe,
         "lockstep": str(options.lockstep),
         "planners": ", ".join(planners),
-        "min-max lambda_d": "daemon default (50)" if options.lambda_d is None else f"{options.lambda_d:g}",
+        "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
+                             else f"{options.lambda_d:g}"),
         "seeds": ", ".join(map(str, options.seeds)),
         "recorded drive": drive,
         "runs": str(n_runs),

@@ -87,7 +87,7 @@ def test_cost_weights_reach_the_planner_params() -> None:
     steps); a flag sets the paper's value, and every weight ends up in the planner's TrackingParams."""
     from gcs.tracker import TrackerCore
 
-    assert GcsConfig().planner.lambda_d == 50.0
+    assert GcsConfig().planner.lambda_d == 55.0
     c = config_from_args(
         build_parser().parse_args(["run", "--planner-lambda-d", "10", "--planner-beta1", "0.05"])
     )
