@@ -4,11 +4,8 @@ aircraft's own clock, a reboot left out until its clock is re-estimated, then se
 
 from __future__ import annotations
 
-import asyncio
-from typing import Any
-
 import pytest
-from test_daemon_memory import TARGET, Harness
+from test_daemon_memory import Harness
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -20,23 +17,11 @@ class OffsetHarness(Harness):
         super().__init__()
         self.offsets = dict(offsets)
 
-    async def tick(
-        self, target: tuple[float, float] | None = TARGET, only: tuple[int, ...] = (1, 2)
-    ) -> dict[str, Any]:
-        k = self.k
-        self.k += 1
-        for s in only:
-            a = self.aircraft[s]
-            if k:
-                a.advance(1.0)
-            a.emit(k * 1000 + self.offsets[s], target)
-        k_ref = (k * 1000 + self.offsets[1]) // 1000  # the tick on the reference (aircraft 1's) clock
-        while True:
-            async with asyncio.timeout(5):
-                record = await self.ticks.get()
-            if record["k"] == k_ref:
-                await asyncio.sleep(0)
-                return record
+    def stamp_ms(self, sysid: int, k: int) -> int:
+        return k * 1000 + self.offsets[sysid]
+
+    def reference_tick(self, k: int) -> int:
+        return self.stamp_ms(1, k) // 1000  # the tick on the reference (aircraft 1's) clock
 
 
 def stamps(h: Harness, sysid: int) -> set[int]:

@@ -77,6 +77,14 @@ class Harness:
         for a in self.aircraft.values():
             a.close()
 
+    def stamp_ms(self, sysid: int, k: int) -> int:
+        """The time aircraft ``sysid`` reports at tick k: one shared clock here."""
+        return k * 1000
+
+    def reference_tick(self, k: int) -> int:
+        """The daemon's tick number (on the reference clock) of the harness's tick k."""
+        return k
+
     async def tick(
         self, target: tuple[float, float] | None = TARGET, only: tuple[int, ...] = (1, 2)
     ) -> dict[str, Any]:
@@ -87,10 +95,10 @@ class Harness:
             a = self.aircraft[s]
             if k:
                 a.advance(1.0)
-            a.emit(k * 1000, target)
+            a.emit(self.stamp_ms(s, k), target)
         while True:
             record = await asyncio.wait_for(self.ticks.get(), 5)
-            if record["k"] == k:
+            if record["k"] == self.reference_tick(k):
                 await asyncio.sleep(0)  # let the aircraft tasks take the setpoints just sent
                 return record
 
