@@ -223,8 +223,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
         results.append(r)
         scen, wind = CASES[name]
         paper = table2[scen][str(round(math.hypot(*wind)))]
-        spread = (f"{r['converged_pct_seed_min']:7.1f}-{r['converged_pct_seed_max']:5.1f}" + " " * 1
-                  if multi else "")
+        spread = f"{r['converged_pct_seed_min']:7.1f}-{r['converged_pct_seed_max']:5.1f} " if multi else ""
         print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
               f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
               f"{r['first_attempt_pct']:7.1f}{r['converged_pct']:7.1f}{spread}"
@@ -265,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lambda-d-future", type=float, default=None,
                     help="weight of the future accelerations only (default: lambda_d)")
     ap.add_argument("--compare-lambda-d", type=float, default=None,
-                    help="after the main table, run the cases again with this lambda_d (e.g. 50, the "
+                    help="after the main table, run the cases again with this lambda_d (e.g. 55, the "
                          "smallest value found to converge >= 99 %% of steps) and print a second table")
     ap.add_argument("--seed", type=int, default=0, help="seed of a single run (ignored with --seeds)")
     ap.add_argument("--seeds", default=None,

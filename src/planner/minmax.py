@@ -66,6 +66,7 @@ import subprocess
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -154,8 +155,6 @@ class MinMaxSettings:
         curvature_run_limit: end the solve with CURVATURE_STALL when the max player's inertia is still
             wrong after this many consecutive curvature steps (0 = off; for warm starts that landed
             in a region without a local max of the max player, where further steps rarely recover).
-        max_player_first: when ||grad_z L|| exceeds this times ||grad_u L|| (0 = off), the step moves
-            z only (Newton on the max player's barrier problem, u fixed).
         second_order_corrections: passes of the curved-constraint correction of the step (0 = off). 1:
             on 301 replayed MPC/MHE steps per case (lambda_d = 50) one pass took fewer iterations
             than two in 8 of 9 cases (evasive-6 27.6 -> 23.0 per step, p95 52 -> 39) and none gave
@@ -188,7 +187,6 @@ class MinMaxSettings:
     escape_multipliers: Literal["product", "barrier", "keep", "bounded"] = "product"
     curvature_step_max: float = 10.0
     curvature_backtracks: int = 8
-    max_player_first: float = 0.0
     curvature_run_limit: int = 0
     curvature_modification: Literal["shift", "flip"] = "shift"
     curvature_shift_factor: float = 1.5
@@ -265,6 +263,41 @@ _COMPILE_LOCK = threading.Lock()
 _DEFAULT_CFLAGS = "-Og"
 
 
+def _shared_library(
+    source: bytes, name: str, flags: Sequence[str], timeout_s: float, salt: bytes = b""
+) -> Path | None:
+    """The shared library built from the C ``source`` with ``flags``, cached in
+    :func:`compiled_cache_dir` as ``<name>_<hash of source, salt and flags>.so``; on a miss it is
+    compiled in a temporary folder and published atomically (concurrent builders never load a
+    half-written library). None if there is no C compiler or the build fails. Call with
+    ``_COMPILE_LOCK`` held."""
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        return None
+    digest = hashlib.sha256(source + salt + " ".join(flags).encode()).hexdigest()[:20]
+    cache = compiled_cache_dir()
+    lib = cache / f"{name}_{digest}.so"
+    if lib.exists():
+        return lib
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp) / f"{name}.c"
+            src.write_bytes(source)
+            tmp_lib = Path(tmp) / "out.so"
+            subprocess.run(
+                [compiler, *flags, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"],
+                check=True, capture_output=True, timeout=timeout_s,
+            )
+            fd, staged = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
+            os.close(fd)
+            shutil.copyfile(tmp_lib, staged)
+            os.replace(staged, lib)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return lib
+
+
 def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function] | None:
     """Generate C for ``functions``, compile to a shared library (cached by source hash), load them.
 
@@ -275,36 +308,17 @@ def _compile_functions(functions: list[ca.Function], name: str) -> list[ca.Funct
 
     Returns None if no C compiler is available or compilation fails (the caller keeps SX functions).
     """
-    compiler = shutil.which("gcc") or shutil.which("cc")
-    if compiler is None:
-        return None
     with _COMPILE_LOCK, tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         for fn in functions:
             cg.add(fn)
         cg.generate(tmp + os.sep)
-        src = Path(tmp) / f"{name}.c"
-        source = src.read_bytes()
+        source = (Path(tmp) / f"{name}.c").read_bytes()
         flags = os.environ.get("PLANNER_CFLAGS", _DEFAULT_CFLAGS).split()
-        key = source + str(getattr(ca, "__version__", "")).encode() + " ".join(flags).encode()
-        digest = hashlib.sha256(key).hexdigest()[:20]
-        cache = compiled_cache_dir()
-        lib = cache / f"{name}_{digest}.so"
-        if not lib.exists():
-            try:
-                cache.mkdir(parents=True, exist_ok=True)
-                tmp_lib = Path(tmp) / "out.so"
-                subprocess.run(
-                    [compiler, *flags, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"],
-                    check=True, capture_output=True, timeout=600,
-                )
-                # atomic publish so concurrent builders never load a half-written library
-                fd, staged = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
-                os.close(fd)
-                shutil.copyfile(tmp_lib, staged)
-                os.replace(staged, lib)
-            except (OSError, subprocess.SubprocessError):
-                return None
+        salt = str(getattr(ca, "__version__", "")).encode()
+        lib = _shared_library(source, name, flags, timeout_s=600.0, salt=salt)
+        if lib is None:
+            return None
         try:
             return [ca.external(fn.name(), str(lib)) for fn in functions]
         except RuntimeError:
@@ -473,27 +487,12 @@ def _load_kernels() -> ctypes.CDLL | None:
         _KERNELS_TRIED = True
         if os.environ.get("PLANNER_C_KERNELS", "1") == "0":
             return None
-        compiler = shutil.which("gcc") or shutil.which("cc")
-        if compiler is None:
+        lib_path = _shared_library(_KERNEL_SOURCE.encode(), "minmax_kernels", _KERNEL_FLAGS, timeout_s=120.0)
+        if lib_path is None:
             return None
-        digest = hashlib.sha256((_KERNEL_SOURCE + " ".join(_KERNEL_FLAGS)).encode()).hexdigest()[:20]
-        cache = compiled_cache_dir()
-        lib_path = cache / f"minmax_kernels_{digest}.so"
         try:
-            if not lib_path.exists():
-                cache.mkdir(parents=True, exist_ok=True)
-                with tempfile.TemporaryDirectory() as tmp:
-                    src = Path(tmp) / "minmax_kernels.c"
-                    src.write_text(_KERNEL_SOURCE)
-                    tmp_lib = Path(tmp) / "out.so"
-                    cmd = [compiler, *_KERNEL_FLAGS, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
-                    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-                    fd, staged = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
-                    os.close(fd)
-                    shutil.copyfile(tmp_lib, staged)
-                    os.replace(staged, lib_path)
             lib = ctypes.CDLL(str(lib_path))
-        except (OSError, subprocess.SubprocessError):
+        except OSError:
             return None
         ptr, c_int, c_double, c_long = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_long
         lib.mm_ratios.argtypes = [c_int, ptr, ptr, ptr, ptr, ptr]
@@ -1144,23 +1143,10 @@ class MinMaxProblem:
                     escapes += 1
                     continue
             # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
-            if m:
-                rhs = np.empty((nu + nz, 2))
-                rhs[:, 0] = -g
-                rhs[:, 1] = -(jac.T @ (sign * inv_f))
-            else:
-                rhs = np.empty((nu + nz, 2))
-                rhs[:, 0] = -g
-                rhs[:, 1] = 0.0
-            if (st.max_player_first > 0.0 and nz and factors[0] is not None
-                    and float(np.abs(grad_l[nu:]).max()) > st.max_player_first * max(
-                        float(np.abs(grad_l[:nu]).max()) if nu else 0.0, st.gradient_tolerance)):
-                # the max player is far from its best response: a z-only Newton step (u fixed)
-                lz_f = factors[0]
-                sol = np.zeros((nu + nz, 2))
-                sol[nu:] = -_trsolve(lz_f, _trsolve(lz_f, rhs[nu:]), trans=1)
-            else:
-                sol = self._backsolve(factors, w_mat, rhs)
+            rhs = np.empty((nu + nz, 2))
+            rhs[:, 0] = -g
+            rhs[:, 1] = -(jac.T @ (sign * inv_f)) if m else 0.0
+            sol = self._backsolve(factors, w_mat, rhs)
             dv0, dv1 = sol[:, 0], sol[:, 1]
             jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
             if m and st.mu_schedule == "predictor":
