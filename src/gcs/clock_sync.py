@@ -129,8 +129,9 @@ class _Clock:
     source: str = ""
     #: (wall s, vehicle ms) of recent telemetry: the clock's rate against the wall
     trace: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=64))
-    #: boot epochs from SYSTEM_TIME [ms since the Unix epoch]
+    #: boot epochs from SYSTEM_TIME [ms since the Unix epoch], and their median (None: no epochs)
     epochs: deque[float] = field(default_factory=lambda: deque(maxlen=GPS_WINDOW))
+    epoch_median: float | None = None
     reboots: int = 0
     #: (vehicle ms, wall s, count) of stamps that do not continue the clock (a reboot if confirmed)
     candidate: tuple[int, float, int] | None = None
@@ -170,8 +171,6 @@ class ClockSync:
         #: per pair of aircraft (low sysid, high sysid), which one's telemetry is paired with the
         #: other's latest (the later one in a burst), once the gaps have told or a choice was needed
         self._direction: dict[tuple[int, int], int] = {}
-        #: pairs whose telemetry pairing was ambiguous (arrivals batched: prefer GPS time)
-        self.ambiguous: set[tuple[int, int]] = set()
 
     # -- queries -----------------------------------------------------------------------------------
     def offset_ms(self, sysid: int) -> int | None:
@@ -273,9 +272,10 @@ class ClockSync:
         if x.last_ms is not None and x.last_ms - time_boot_ms > self.reboot_jump_ms:
             return []  # from before a reboot that telemetry will report, or garbage: not trusted
         epoch = time_unix_usec / 1000.0 - time_boot_ms
-        if x.epochs and abs(epoch - statistics.median(x.epochs)) > self.reboot_jump_ms:
+        if x.epoch_median is not None and abs(epoch - x.epoch_median) > self.reboot_jump_ms:
             x.epochs.clear()  # a new GPS fix or a reboot: start the window again
         x.epochs.append(epoch)
+        x.epoch_median = statistics.median(x.epochs)  # here, at 1 Hz, not per telemetry message
         events.extend(self._solve(wall_s))
         return events
 
@@ -301,6 +301,7 @@ class ClockSync:
         x.last_wall_s = float("-inf")
         x.trace.clear()
         x.epochs.clear()
+        x.epoch_median = None
         old = x.offset_ms
         x.offset_ms = None
         x.source = ""
@@ -318,8 +319,13 @@ class ClockSync:
 
     def _relative_ms(self, x: _Clock, y: _Clock) -> tuple[float, str] | None:
         """Estimate of c_x - c_y [ms] and its source, or None."""
-        if len(x.epochs) >= MIN_GPS_SAMPLES and len(y.epochs) >= MIN_GPS_SAMPLES:
-            return statistics.median(y.epochs) - statistics.median(x.epochs), "gps"
+        if (
+            x.epoch_median is not None
+            and y.epoch_median is not None
+            and len(x.epochs) >= MIN_GPS_SAMPLES
+            and len(y.epochs) >= MIN_GPS_SAMPLES
+        ):
+            return y.epoch_median - x.epoch_median, "gps"
         found: list[tuple[float, float, bool]] = []  # (median gap, estimate of c_x - c_y, x after y)
         for key, sign in (((x.sysid, y.sysid), 1.0), ((y.sysid, x.sysid), -1.0)):
             summary = self._summarise(key)
@@ -352,7 +358,6 @@ class ClockSync:
             zero = [f for f in found if abs(f[1]) <= AGREE_MS]
             choice = zero[0] if zero else a
             self._direction[pair] = x.sysid if choice[2] else y.sysid
-            self.ambiguous.add(pair)
         later = self._direction[pair]
         return next(f[1] for f in found if f[2] == (later == x.sysid)), "telemetry"
 

@@ -385,9 +385,9 @@ class Daemon:
             if ev is not None:
                 self._event(ev)
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
-            field = vs.attitude if kind == "ATTITUDE" else vs.position
-            if field is not None and field is not (old.attitude if kind == "ATTITUDE" else old.position):
-                self._clock_events(self.clocks.observe_telemetry(sysid, field.time_boot_ms, now))
+            new, before = (vs.attitude, old.attitude) if kind == "ATTITUDE" else (vs.position, old.position)
+            if new is not None and new is not before:  # accepted (not a rejected or out-of-order copy)
+                self._clock_events(self.clocks.observe_telemetry(sysid, new.time_boot_ms, now))
             self._on_telemetry(sysid, vs, now)
         elif kind == "SYSTEM_TIME" and component == 1:
             self._clock_events(
@@ -582,15 +582,10 @@ class Daemon:
             self.streamer.stop(s)
         latency: float | None = None
         for s, roll in actions.prestream_mav_rad.items():
-            stamp = self.clocks.to_vehicle(s, t_ms)
-            if stamp is not None and self._send_setpoint(s, roll, stamp):
-                self.streamer.set(s, roll, stamp)
+            self._stream_setpoint(s, roll, t_ms)
         for s, roll in actions.commands_mav_rad.items():
-            stamp = self.clocks.to_vehicle(s, t_ms)
-            if stamp is not None and self._send_setpoint(s, roll, stamp):
-                self.streamer.set(s, roll, stamp)
-                if latency is None:
-                    latency = time.monotonic() - trigger_wall
+            if self._stream_setpoint(s, roll, t_ms) and latency is None:
+                latency = time.monotonic() - trigger_wall
         for s in actions.mode_requests:
             self._spawn(self._take_control(s), f"take-control-{s}")
         self._evasive(actions, t_ms)
@@ -598,6 +593,15 @@ class Daemon:
         record["latency_s"] = latency
         record["clock_offsets_ms"] = {str(s): c for s, c in self.clocks.offsets().items()}
         self._write_tick(record)
+
+    def _stream_setpoint(self, sysid: int, roll_mav_rad: float, t_ms: int) -> bool:
+        """Send a roll setpoint for the reference instant ``t_ms``, stamped on the aircraft's own clock,
+        and keep streaming it; False if the aircraft's clock offset is unknown or nothing was sent."""
+        stamp = self.clocks.to_vehicle(sysid, t_ms)
+        if stamp is None or not self._send_setpoint(sysid, roll_mav_rad, stamp):
+            return False
+        self.streamer.set(sysid, roll_mav_rad, stamp)
+        return True
 
     def _evasive(self, actions: TickActions, t_ms: int) -> None:
         if not self.config.engagement.evasive_target or self.link is None:

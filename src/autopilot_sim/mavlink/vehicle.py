@@ -609,7 +609,7 @@ class AircraftEndpoint:
 
     def boot_time_ms(self, now_us: int) -> int:
         """This aircraft's ``time_boot_ms`` at world time ``now_us`` (uint32, wraps after 49.7 days)."""
-        return ((now_us + self.boot_offset_us) // 1000) & 0xFFFFFFFF
+        return (self.boot_time_us(now_us) // 1000) & 0xFFFFFFFF
 
     def _one_shot(self, msg_id: int, now_us: int, state: AircraftState) -> MavlinkMessage | None:
         if msg_id == ID_AUTOPILOT_VERSION:
