@@ -114,7 +114,7 @@ class RunOptions:
         case_timeout_s: wall-clock bound of one case (emulator and daemon together) [s].
         jobs: cases run at the same time.
         lambda_d: the min-max planner's target-acceleration weight of eq. (10) (None: the daemon's
-            default, 55; Table 1's value is 10, see gcs.config.PlannerConfig.lambda_d).
+            default, gcs.config.PlannerConfig.lambda_d; Table 1's value is 10).
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
     """
 

@@ -96,12 +96,7 @@ async def run_closed_loop(
     return read_jsonl(run_log), read_jsonl(truth_log)
 
 
-
-
-@pytest.mark.parametrize(
-    "planner",
-    ["standoff", "minmax"],
-)
+@pytest.mark.parametrize("planner", ["standoff", "minmax"])
 async def test_two_aircraft_track_a_constant_velocity_target(tmp_path: Path, planner: str) -> None:
     run, truth = await run_closed_loop(tmp_path, planner, 120.0)
     ticks = [r for r in run if r["kind"] == "tick"]
