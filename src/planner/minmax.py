@@ -139,8 +139,10 @@ class MinMaxSettings:
             step (0 = off).
         escape_multipliers: after a max-player curvature step its multipliers are "product" (keep
             lam F), "barrier" (mu / F) or "keep" (unchanged), "bounded" (product, capped).
-        curvature_step_max: longest negative-curvature trial (variables' units) when no constraint
-            bounds it.
+        curvature_step_max: longest negative-curvature trial (variables' units; the fraction-to-boundary
+            length is used when shorter). 2: on evasive-6 (lambda_d = 55, 16 seeds) the trials from 10
+            needed 3-4 halvings before phi increased; from 2 the step costs less at the same
+            iterations per step (21.0 vs 21.5).
         curvature_backtracks: halvings of each curvature-step trial (8: a trial shorter than 1/256 of its
             first length is not worth the merit evaluations; 14 before, same iterations on the MPC/MHE).
         curvature_modification: how a curvature step makes W_zz negative definite. "shift" (default):
@@ -185,7 +187,7 @@ class MinMaxSettings:
     min_curvature_length: float = 0.0
     multiplier_safeguard: float = 0.0
     escape_multipliers: Literal["product", "barrier", "keep", "bounded"] = "product"
-    curvature_step_max: float = 10.0
+    curvature_step_max: float = 2.0
     curvature_backtracks: int = 8
     curvature_run_limit: int = 0
     curvature_modification: Literal["shift", "flip"] = "shift"
@@ -1085,7 +1087,7 @@ class MinMaxProblem:
                 if st.curvature_run_limit and curv_run >= st.curvature_run_limit:
                     status = MinMaxStatus.CURVATURE_STALL
                     break
-                step = self._curvature_step_z(v, lam, p, g, big_f, jac, w_mat, mu, st)
+                step = self._curvature_step_z(v, lam, p, float(out[0][0]), g, big_f, jac, w_mat, mu, st)
                 if step is not None:
                     curv_run += 1
                     if record:
@@ -1254,7 +1256,7 @@ class MinMaxProblem:
         return _chol_inplace(a) is None
 
     def _curvature_step_z(
-        self, v: FloatArray, lam: FloatArray, p: FloatArray, g: FloatArray, big_f: FloatArray,
+        self, v: FloatArray, lam: FloatArray, p: FloatArray, f_v: float, g: FloatArray, big_f: FloatArray,
         jac: FloatArray, w_mat: FloatArray, mu: float, st: MinMaxSettings,
     ) -> tuple[FloatArray, FloatArray, float] | None:
         """One max-player step (u fixed) of a modified Newton method with negative curvature.
@@ -1264,11 +1266,17 @@ class MinMaxProblem:
         definite modification of W_zz (an ascent direction of phi): W_zz - s I with s a multiple of the
         top eigenvalue ("shift", Levenberg-Marquardt / More-Sorensen style: only the top eigenpair is
         computed), or Q diag(-max(|ev|, floor)) Q^T (wrong-signed eigenvalues flipped, Gill-Murray
-        style, "flip"; also the fallback), plus, along the top eigenvector q (positive
-        curvature: phi grows in both senses), a component in the sense that increases phi, as long as
-        the linearised constraints allow. The step length is the fraction-to-boundary length of the
-        linearised constraints, then halved until the true constraints are strictly positive and phi
-        has increased. The moved player's multipliers are reset to mu / Fz (the barrier's).
+        style, "flip"; also the fallback). A second candidate is the top eigenvector q itself (positive
+        curvature: phi grows along it in both senses to second order), in the sense of phi's slope
+        along q, with the fraction-to-boundary length of the linearised constraints capped at
+        ``curvature_step_max``. Each candidate's length is halved until the true constraints are
+        strictly positive and phi has increased; the candidate with the larger phi wins. The moved
+        player's multipliers are then updated (``escape_multipliers``).
+
+        Only one sense of q is tried, also when the slope along q is nearly zero: on evasive-6
+        (lambda_d = 55, 16 seeds) the opposite sense was tried in 68 % of the curvature steps, won
+        1 % of them and cost most of its 9 trials each time; without it the step costs 12 % less
+        CPU per iteration over the whole solve, at the same iterations per step.
 
         Returns (v, lam, alpha) or None if no trial point increased phi.
         """
@@ -1326,24 +1334,19 @@ class MinMaxProblem:
             # the evaluator's buffer is overwritten by the next call: callers copy what they keep
             return None if val is None else (val, out[0])
 
-        base = merit(v)
-        if base is None:
-            return None
-        senses = [1.0 if gq >= 0.0 else -1.0]
-        if abs(gq) <= 1e-3 * (float(np.linalg.norm(gphi)) + 1e-12) or abs(gq) < 1e-10:
-            senses.append(-senses[0])
-        # candidates: the modified Newton direction, and the pure negative-curvature direction in
-        # each sense, scaled to the linearised boundary (the merit grows along it until the barrier
-        # stops it); the best trial point wins
-        candidates: list[tuple[FloatArray, float]] = [(newton_dir, 1.0)]
-        for sgn in senses:
-            t_nc = boundary(sgn * qt)
-            length = min(tau * t_nc, st.curvature_step_max) if math.isfinite(t_nc) else st.curvature_step_max
-            candidates.append((sgn * qt, length))
+        # phi at v from F(v) and f(v) of this iteration's KKT evaluation (v is strictly feasible)
+        base = f_v + mu * float(np.log(fz).sum())
+        # candidates (direction, first length): the modified Newton direction (its full step), and
+        # the negative-curvature direction scaled to the linearised boundary (phi grows along it
+        # until the barrier stops it); the best trial point wins
+        nc_dir = qt if gq >= 0.0 else -qt
+        t_nc = boundary(nc_dir)
+        nc_len = min(tau * t_nc, st.curvature_step_max) if math.isfinite(t_nc) else st.curvature_step_max
+        a_newton = boundary(newton_dir)
+        candidates = [(newton_dir, min(1.0, tau * a_newton) if math.isfinite(a_newton) else 1.0),
+                      (nc_dir, nc_len)]
         best: tuple[float, FloatArray, FloatArray, float] | None = None
-        for d, length in candidates:
-            a_max = boundary(d)
-            alpha = min(length, tau * a_max) if math.isfinite(a_max) else length
+        for d, alpha in candidates:
             full = np.zeros_like(v)
             full[nu:] = alpha * d
             # F and f at the full trial point: for the curved-step rule and, when that rule does not
@@ -1361,7 +1364,7 @@ class MinMaxProblem:
                     val = None if m_full is None else (m_full, f_full)
                 else:
                     val = merit(trial)
-                if val is not None and val[0] > base[0]:
+                if val is not None and val[0] > base:
                     if best is None or val[0] > best[0]:
                         best = (val[0], trial, val[1].copy(), alpha)
                     break
