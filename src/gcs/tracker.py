@@ -370,6 +370,7 @@ class TrackerCore:
             lambda_u=p.lambda_u,
             lambda_d=p.lambda_d,
             lambda_n=p.lambda_n,
+            mhe_residual_weights=p.mhe_residual_weights,
             sample_period_s=p.sample_period_s,
             past_horizon=p.past_horizon,
             future_horizon=p.future_horizon,

@@ -7,12 +7,12 @@ d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and so
 machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
 
 Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--seeds N|a,b,..] [--json PATH]
-[--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X]``. ``--seeds`` runs each case once per
-seed (truth simulation noise, casual driver and restarts) and pools all steps of all seeds into one
-row; the closed loop is chaotic (a seed decides whether the trajectory visits the rare steps where
-no attempt converges), so one seed's conv% is a noisy figure: the row shows the per-seed range too.
-``--lambda-d`` replaces Table 1's lambda_d = 10
-everywhere in eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1}
+[--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X] [--mhe-residual-weights paper|noise]``.
+``--seeds`` runs each case once per seed (truth simulation noise, casual driver and restarts) and
+pools all steps of all seeds into one row; the closed loop is chaotic (a seed decides whether the
+trajectory visits the rare steps where no attempt converges), so one seed's conv% is a noisy figure:
+the row shows the per-seed range too. ``--lambda-d`` replaces Table 1's lambda_d = 10 everywhere in
+eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1}
 differently (both are deviations from the paper, for comparison; the default is Table 1).
 ``--compare-lambda-d X`` prints Table 1's figures and then those with lambda_d = X (the JSON then has
 a "comparison" entry): with 10, 30, 40, 45, 50, 55, 60 and 100 tried, 55 is the smallest with
@@ -47,7 +47,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
-from planner.params import SolverOptions, TrackingParams  # noqa: E402
+from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams  # noqa: E402
 from planner.types import PlanStatus  # noqa: E402
 
 __all__ = ["CASES", "main", "parse_seeds", "run_case", "run_steps", "summarize"]
@@ -208,7 +208,8 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
     ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
     multi = len(seeds) > 1
     seed_txt = f"seeds {','.join(map(str, seeds))} pooled" if multi else f"seed {seeds[0]}"
-    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), {steps} steps/case "
+    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), MHE residual weights "
+          f"{params.mhe_residual_weights!r}, {steps} steps/case "
           f"({WARMUP_STEPS} warm-up), {seed_txt}, build {build_s:.1f} s, compiled={problem.solver.compiled}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
@@ -234,7 +235,8 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
               flush=True)
     load1 = os.getloadavg()
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf, "steps": steps, "seeds": seeds,
+    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf,
+            "mhe_residual_weights": params.mhe_residual_weights, "steps": steps, "seeds": seeds,
             "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
             "time_budget_s": options.time_budget_s, "results": results}
 
@@ -266,6 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare-lambda-d", type=float, default=None,
                     help="after the main table, run the cases again with this lambda_d (e.g. 55, the "
                          "smallest value found to converge >= 99 %% of steps) and print a second table")
+    ap.add_argument("--mhe-residual-weights", choices=MHE_RESIDUAL_WEIGHTS, default="paper",
+                    help="weights of eq. (10)'s measurement residuals: 'paper' (the plain norm, Table 1) or "
+                         "'noise' (each aircraft's heading and roll residual whitened by its noise, as the "
+                         "daemon does; see TrackingParams.mhe_residual_weights)")
     ap.add_argument("--seed", type=int, default=0, help="seed of a single run (ignored with --seeds)")
     ap.add_argument("--seeds", default=None,
                     help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
@@ -279,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in names if c not in CASES]
     if unknown:
         ap.error(f"unknown cases {unknown}; choose from {list(CASES)}")
-    params = TrackingParams()
+    params = TrackingParams(mhe_residual_weights=args.mhe_residual_weights)
     if args.lambda_d is not None:
         params = replace(params, lambda_d=args.lambda_d)
     try:

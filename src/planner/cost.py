@@ -65,7 +65,9 @@ def tracking_cost(
 
     Returns:
         sum_{l=k}^{k+K} g(x_l) + lambda_u sum_{l=k}^{k+K-1} ||u_l - phi_l||^2
-        - lambda_d sum_{l=k-L}^{k+K-1} ||d_l||^2 - lambda_n sum_{l=k-L}^{k} ||y_l - C x_l||^2.
+        - lambda_d sum_{l=k-L}^{k+K-1} ||d_l||^2 - lambda_n sum_{l=k-L}^{k} ||y_l - C x_l||_M^2, with M
+        the identity (the paper) or, with ``params.mhe_residual_weights == "noise"``, weight
+        ``params.angle_residual_weight`` on each aircraft's heading and roll residual.
     """
     n = params.n_aircraft
     big_l, big_k = params.past_horizon, params.future_horizon
@@ -83,10 +85,15 @@ def tracking_cost(
         total = total + params.lambda_u * sum((u[j] - x[4 * j + 3]) ** 2 for j in range(n))
     for d in accelerations:
         total = total - params.lambda_d * _sqnorm(d, 2)
+    # per-channel weights of the measurement residual: aircraft j's (E, N, psi, phi), then the target's
+    w_angle = params.angle_residual_weight
+    weights = [w_angle if i < 4 * n and i % 4 >= 2 else 1.0 for i in range(m)]
     for ell in range(big_l + 1):
         cx = output_map(states[ell], n)
         y = outputs[ell]
-        total = total - params.lambda_n * sum((y[i] - cx[i]) ** 2 for i in range(m))
+        # (weight 1 is left out of the expression: the paper's J_k stays the same expression)
+        total = total - params.lambda_n * sum((y[i] - cx[i]) ** 2 if weights[i] == 1.0
+                                              else weights[i] * (y[i] - cx[i]) ** 2 for i in range(m))
     return total
 
 

@@ -13,12 +13,14 @@ from dataclasses import dataclass, field, fields
 
 from planner.errors import InvalidParameterError
 
-__all__ = ["GeolocationNoise", "SolverOptions", "TrackingParams"]
+__all__ = ["MHE_RESIDUAL_WEIGHTS", "GeolocationNoise", "SolverOptions", "TrackingParams"]
 
 #: Roll-loop bandwidth alpha_phi [1/s] used until the emulator's identified value is fed in. The paper
 #: does not give it (reference/paper_tables.json, notes); 1/alpha_phi = 0.5 s is typical of a small
 #: fixed-wing autopilot's roll loop.
 DEFAULT_ROLL_BANDWIDTH_PER_S = 2.0
+#: values of TrackingParams.mhe_residual_weights
+MHE_RESIDUAL_WEIGHTS = ("paper", "noise")
 
 
 def _require(condition: bool, message: str) -> None:
@@ -75,6 +77,15 @@ class TrackingParams:
         past_horizon: L, number of past steps in the estimation window.
         future_horizon: K, number of future steps planned.
         noise: noise of the measurements (eq. 5, 6).
+        mhe_residual_weights: how eq. (10)'s measurement term lambda_n ||y_l - C x_l||^2 weighs the
+            output channels. ``"paper"`` (default): the plain 2-norm as printed, so a heading or roll
+            residual of 1 rad costs as much as a position residual of 1 m. Headings are then almost
+            free for the estimator (3 deg of noise costs 0.003, 2.5 m of position noise 6.25), and
+            over an 8 s window an initial-heading error is hard to tell from a crosswind: the wind
+            estimate wanders by about 1 m/s. ``"noise"``: each aircraft's heading and roll residual
+            is weighted by (sigma_position / sigma_euler)^2 (2280 with Table 1's noise), i.e. every
+            aircraft channel is whitened by its noise and lambda_n keeps its meaning for positions; the
+            target's position residual keeps weight 1. A deviation from the paper, see planner-bench.
     """
 
     airspeeds_mps: tuple[float, ...] = (15.0, 15.0)
@@ -93,6 +104,7 @@ class TrackingParams:
     past_horizon: int = 8
     future_horizon: int = 10
     noise: GeolocationNoise = field(default_factory=GeolocationNoise)
+    mhe_residual_weights: str = "paper"
 
     def __post_init__(self) -> None:
         _require_finite(self)
@@ -113,6 +125,20 @@ class TrackingParams:
             _require(getattr(self, name) > 0.0, f"{name} must be > 0")
         _require(self.past_horizon >= 1, "past_horizon (L) must be >= 1")
         _require(self.future_horizon >= 1, "future_horizon (K) must be >= 1")
+        _require(self.mhe_residual_weights in MHE_RESIDUAL_WEIGHTS,
+                 f"mhe_residual_weights must be one of {MHE_RESIDUAL_WEIGHTS}, "
+                 f"got {self.mhe_residual_weights!r}")
+        if self.mhe_residual_weights == "noise":
+            _require(self.noise.sigma_euler_rad > 0.0 and self.noise.sigma_position_m > 0.0,
+                     'mhe_residual_weights "noise" needs sigma_position_m > 0 and sigma_euler_rad > 0')
+
+    @property
+    def angle_residual_weight(self) -> float:
+        """Weight of each aircraft's heading and roll residual in eq. (10)'s measurement term,
+        relative to its position residuals (see ``mhe_residual_weights``)."""
+        if self.mhe_residual_weights == "noise":
+            return (self.noise.sigma_position_m / self.noise.sigma_euler_rad) ** 2
+        return 1.0
 
     @classmethod
     def for_aircraft(cls, n_aircraft: int, **overrides: object) -> TrackingParams:

@@ -83,18 +83,25 @@ def test_cli_reports_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_cost_weights_reach_the_planner_params() -> None:
-    """lambda_d defaults to the project's 50 (Table 1 has 10, which converges on about half of the
-    steps); a flag sets the paper's value, and every weight ends up in the planner's TrackingParams."""
+    """lambda_d defaults to the project's 55 and the residuals to noise weighting (Table 1 has 10,
+    which converges on about half of the steps, and the plain norm); flags set the paper's values, and
+    every weight ends up in the planner's TrackingParams (the configuration that
+    tests/planner/test_mpcmhe.py closes the loop with)."""
     from gcs.tracker import TrackerCore
 
-    assert GcsConfig().planner.lambda_d == 55.0
+    default = TrackerCore(GcsConfig())._params_for((1, 2), {1: 40.0, 2: 45.0})
+    assert (default.lambda_d, default.mhe_residual_weights) == (55.0, "noise")
     c = config_from_args(
-        build_parser().parse_args(["run", "--planner-lambda-d", "10", "--planner-beta1", "0.05"])
+        build_parser().parse_args(["run", "--planner-lambda-d", "10", "--planner-beta1", "0.05",
+                                   "--planner-mhe-residual-weights", "paper"])
     )
     assert (c.planner.lambda_d, c.planner.beta1) == (10.0, 0.05)
     params = TrackerCore(c)._params_for((1, 2), {1: 40.0, 2: 45.0})
     assert (params.lambda_d, params.beta1, params.beta2, params.lambda_u, params.lambda_n) == (
         10.0, 0.05, 0.002, 5.0, 40.0,
     )
+    assert params.mhe_residual_weights == "paper"
     with pytest.raises(ConfigError, match="lambda_d"):
         config_from_args(build_parser().parse_args(["run", "--planner-lambda-d", "0"]))
+    with pytest.raises(ConfigError, match="mhe_residual_weights"):
+        config_from_args(build_parser().parse_args(["run", "--planner-mhe-residual-weights", "white"]))

@@ -87,3 +87,34 @@ def test_tracking_cost_rejects_wrong_lengths() -> None:
     params = TrackingParams()
     with pytest.raises(ValueError, match="states"):
         tracking_cost([np.zeros(12)] * 3, [], [], [], params)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_noise_weighted_residuals_are_the_aircraft_channels_whitened_by_their_noise(n: int) -> None:
+    # independent form: lambda_n sigma_pos^2 (y - C x)^T R^-1 (y - C x) with R the covariance of the
+    # aircraft's measured (E, N, psi, phi) and the target channels at sigma_pos^2 (weight 1)
+    params = TrackingParams.for_aircraft(n, mhe_residual_weights="noise")
+    paper = TrackingParams.for_aircraft(n)
+    big_l = params.past_horizon
+    x0, u_past, u_fut, d, w, ys = _random_window(params, 11 + n)
+    states = simulate(x0, u_past + u_fut, d, w, params)
+    c = measurement_matrix(n)
+    sp, se = params.noise.sigma_position_m, params.noise.sigma_euler_rad
+    r_diag = np.array([sp**2, sp**2, se**2, se**2] * n + [sp**2, sp**2])
+    weighted = sum(float(np.sum((ys[i] - c @ states[i]) ** 2 * sp**2 / r_diag)) for i in range(big_l + 1))
+    plain = sum(float(np.sum((ys[i] - c @ states[i]) ** 2)) for i in range(big_l + 1))
+    j_paper = tracking_cost(states, u_fut, d, ys, paper)
+    j_noise = tracking_cost(states, u_fut, d, ys, params)
+    assert j_noise - j_paper == pytest.approx(-params.lambda_n * (weighted - plain), rel=1e-10)
+    assert params.angle_residual_weight == pytest.approx((2.5 / np.radians(3.0)) ** 2)
+    assert paper.angle_residual_weight == 1.0
+
+
+def test_residual_weights_are_validated() -> None:
+    from planner.errors import InvalidParameterError
+    from planner.params import GeolocationNoise
+
+    with pytest.raises(InvalidParameterError, match="mhe_residual_weights"):
+        TrackingParams(mhe_residual_weights="whitened")
+    with pytest.raises(InvalidParameterError, match="sigma_euler_rad > 0"):
+        TrackingParams(mhe_residual_weights="noise", noise=GeolocationNoise(sigma_euler_rad=0.0))

@@ -157,17 +157,17 @@ def test_thread_safety(problem: MpcMheProblem) -> None:
     assert not errors
 
 
-@pytest.mark.slow
-def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) -> None:
+def _closed_loop_with_wind(problem: MpcMheProblem, seed: int) -> dict[str, np.ndarray]:
+    """75 s of two aircraft tracking a 7.5 m/s target in a 3 m/s East wind: true distances from 15 s
+    on, the wind estimates of the converged steps from 45 s on, MHE target errors and fused noise."""
     params = problem.params
     # iteration-bound, not wall-clock-bound (the outcome must not depend on the machine's load): the
     # budget is far above what max_attempts x max_iterations take
     ctl = MpcMhe(params, SolverOptions(time_budget_s=30.0), problem=problem)
-    sim = _sim(params, wind=(3.0, 0.0), seed=1)
+    sim = _sim(params, wind=(3.0, 0.0), seed=seed)
     u = sim.truth_state[3:8:4]
     dists, winds, est_err, noise = [], [], [], []
-    steps = 75
-    for k in range(steps):
+    for k in range(75):
         res = ctl.step(sim.measure())
         if res.roll_commands_rad is not None:
             u = res.roll_commands_rad
@@ -180,16 +180,47 @@ def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) 
         if k >= 45 and res.status is PlanStatus.CONVERGED and res.wind_estimate_mps is not None:
             winds.append(res.wind_estimate_mps)
         sim.advance(u)
-    d = np.array(dists)
+    return {"distances": np.array(dists), "winds": np.array(winds), "est_err": np.array(est_err),
+            "noise": np.array(noise)}
+
+
+def _assert_tracked_with_wind_estimated(run: dict[str, np.ndarray]) -> None:
+    d = run["distances"]
     # tracked: the nearer aircraft stays close, neither drifts away
     assert np.max(d) < 250.0
     assert np.mean(np.min(d, axis=1)) < 110.0
     # wind estimate within 0.5 m/s of the truth (mean of the converged steps of the last 30 s)
-    assert len(winds) >= 10
-    assert np.linalg.norm(np.mean(winds, axis=0) - np.array([3.0, 0.0])) < 0.5
+    assert len(run["winds"]) >= 10
+    assert np.linalg.norm(np.mean(run["winds"], axis=0) - np.array([3.0, 0.0])) < 0.5
     # MHE target-position error comparable to the fused measurement noise
-    assert np.mean(est_err) < 1.3 * np.mean(noise)
-    assert math.isfinite(float(np.mean(est_err)))
+    assert np.mean(run["est_err"]) < 1.3 * np.mean(run["noise"])
+    assert math.isfinite(float(np.mean(run["est_err"])))
+
+
+@pytest.mark.slow
+def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) -> None:
+    """Table 1's weights (the paper's J_k); one seed: with the plain residual norm the wind estimate
+    wanders by about 1 m/s from step to step and its 30 s mean misses 0.5 m/s in some seeds."""
+    _assert_tracked_with_wind_estimated(_closed_loop_with_wind(problem, seed=1))
+
+
+@pytest.fixture(scope="module")
+def daemon_problem() -> MpcMheProblem:
+    """The daemon's planner configuration (gcs.config.PlannerConfig, checked in
+    tests/gcs/test_config_cli.py): lambda_d = 55, noise-weighted residuals."""
+    return MpcMheProblem(TrackingParams(lambda_d=55.0, mhe_residual_weights="noise"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5))
+def test_closed_loop_wind_estimate_in_the_daemon_configuration(daemon_problem: MpcMheProblem,
+                                                              seed: int) -> None:
+    run = _closed_loop_with_wind(daemon_problem, seed)
+    _assert_tracked_with_wind_estimated(run)
+    # and step by step, not only on average. Measured over seeds 0-9: the 90th percentile of the
+    # per-step error is 0.89-1.29 m/s here, 1.62-2.00 m/s with the paper's plain residual norm
+    errors = np.linalg.norm(run["winds"] - np.array([3.0, 0.0]), axis=1)
+    assert np.percentile(errors, 90) < 1.5
 
 
 def test_future_lambda_d_changes_only_the_future_acceleration_weight() -> None:
