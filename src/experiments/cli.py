@@ -139,6 +139,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
                              else f"{options.lambda_d:g}"),
+        "min-max MHE residual weights": f"daemon default ({PlannerConfig().mhe_residual_weights})",
         "seeds": ", ".join(map(str, options.seeds)),
         "recorded drive": drive,
         "runs": str(n_runs),

@@ -184,7 +184,7 @@ class PlannerConfig:
             about half of the steps reach a genuine local min-max point (the rest fall back to the
             previous plan); of 10, 30, 40, 45, 50, 55, 60 and 100, 55 is the smallest measured to
             converge on >= 99 % of the steps of every case over 6 seeds (``planner-bench --lambda-d 55
-            --seeds 3``; 50 gives 98.7 % in one case). Set 10 to fly the paper's weights.
+            --seeds 3``; 50 gives 98.3 % in one seed of one case). Set 10 to fly the paper's weights.
         mhe_residual_weights: ``noise`` (default) weighs each aircraft's heading and roll residual in
             eq. (10)'s measurement term by (sigma_position / sigma_euler)^2, so that the estimator
             cannot trade an initial-heading error for a crosswind; ``paper`` is the plain norm of eq.

@@ -17,7 +17,7 @@ differently (both are deviations from the paper, for comparison; the default is 
 ``--compare-lambda-d X`` prints Table 1's figures and then those with lambda_d = X (the JSON then has
 a "comparison" entry): with 10, 30, 40, 45, 50, 55, 60 and 100 tried, 55 is the smallest with
 which >= 99 % of the steps converged in all nine cases over 6 seeds (``--seeds 3`` and
-``--seeds 3,4,5``; 50 gave 98.7 % pooled in cv-0).
+``--seeds 3,4,5``; 50 gave 99.1 % pooled in cv-0 but 98.3 % in one seed).
 
 Iteration counts do not depend on the machine's load, wall-clock times do: the load average is
 printed and stored with the figures, beside the mean process CPU time per step ("cpu", ms) and per
