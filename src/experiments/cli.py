@@ -85,6 +85,10 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
                         f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")
+    p.add_argument("--mhe-residual-weights", choices=("paper", "noise"), default=None,
+                   help="weights of eq. (10)'s measurement residuals (default: the daemon's, "
+                        f"{PlannerConfig().mhe_residual_weights}; 'paper' is the plain norm of eq. (10), "
+                        "so --lambda-d 10 --mhe-residual-weights paper flies the paper's formulation)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -122,6 +126,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         warmup_s=args.warmup_s, steady_s=args.steady_s, airframe=args.airframe, planner=planner,
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
         case_timeout_s=args.case_timeout, jobs=jobs, lambda_d=args.lambda_d,
+        mhe_residual_weights=args.mhe_residual_weights,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -139,7 +144,9 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
                              else f"{options.lambda_d:g}"),
-        "min-max MHE residual weights": f"daemon default ({PlannerConfig().mhe_residual_weights})",
+        "min-max MHE residual weights": (f"daemon default ({PlannerConfig().mhe_residual_weights})"
+                                         if options.mhe_residual_weights is None
+                                         else options.mhe_residual_weights),
         "seeds": ", ".join(map(str, options.seeds)),
         "recorded drive": drive,
         "runs": str(n_runs),

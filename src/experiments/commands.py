@@ -135,6 +135,8 @@ def daemon_config(
         planner["roll_bandwidth_per_s"] = 1.0 / roll_time_constant_s
     if options.lambda_d is not None:
         planner["lambda_d"] = options.lambda_d
+    if options.mhe_residual_weights is not None:
+        planner["mhe_residual_weights"] = options.mhe_residual_weights
     return {
         "link": {"listen": [f"127.0.0.1:{gcs_port}"]},
         "engagement": {

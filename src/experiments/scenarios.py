@@ -115,6 +115,8 @@ class RunOptions:
         jobs: cases run at the same time.
         lambda_d: the min-max planner's target-acceleration weight of eq. (10) (None: the daemon's
             default, gcs.config.PlannerConfig.lambda_d; Table 1's value is 10).
+        mhe_residual_weights: ``paper`` (eq. (10)'s plain norm) or ``noise`` (None: the daemon's
+            default, gcs.config.PlannerConfig.mhe_residual_weights, ``noise``).
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
     """
 
@@ -134,6 +136,7 @@ class RunOptions:
     case_timeout_s: float = 900.0
     jobs: int = 2
     lambda_d: float | None = None
+    mhe_residual_weights: str | None = None
     daemon_extra_args: tuple[str, ...] = field(default=())
     emulator_extra_args: tuple[str, ...] = field(default=())
 
@@ -148,6 +151,9 @@ class RunOptions:
             raise ScenarioError("at least one seed is needed")
         if self.jobs < 1:
             raise ScenarioError("jobs must be >= 1")
+        if self.mhe_residual_weights not in (None, "paper", "noise"):
+            raise ScenarioError(f"unknown mhe_residual_weights {self.mhe_residual_weights!r}; "
+                                "choose paper or noise")
         if self.case_timeout_s <= 0:
             raise ScenarioError("case_timeout_s must be > 0")
         if self.n_aircraft < 1 or len(self.altitudes_m) != self.n_aircraft:

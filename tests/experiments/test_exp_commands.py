@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from experiments.commands import CasePaths, daemon_argv, daemon_config, emulator_argv, to_toml
+from experiments.errors import ScenarioError
 from experiments.scenarios import CaseSpec, RunOptions, paper_cases
 
 autopilot_cli = pytest.importorskip("autopilot_sim.cli")
@@ -54,6 +55,20 @@ def test_daemon_accepts_our_config(case: CaseSpec, planner: str, tmp_path: Path)
     assert config.engagement.evasive_target is (case.scenario == "evasive")
     assert config.recorder.run_log == str(paths.run_log)
     assert daemon_argv(["gcs"], paths.daemon_config, RunOptions())[:2] == ["gcs", "run"]
+
+
+def test_the_papers_formulation_reaches_the_daemon(tmp_path: Path) -> None:
+    """--lambda-d 10 --mhe-residual-weights paper: the daemon flies eq. (10) as printed; without them
+    it keeps its own defaults (lambda_d 55, noise-weighted residuals)."""
+    paths = CasePaths(tmp_path)
+    case = CaseSpec("const_vel", 6.0)
+    for options, expected in [(RunOptions(lambda_d=10.0, mhe_residual_weights="paper"), (10.0, "paper")),
+                              (RunOptions(), (55.0, "noise"))]:
+        paths.daemon_config.write_text(to_toml(daemon_config(case, options, 1, paths, 40002)))
+        planner = gcs_config.load_config(str(paths.daemon_config), {}).planner
+        assert (planner.lambda_d, planner.mhe_residual_weights) == expected
+    with pytest.raises(ScenarioError, match="mhe_residual_weights"):
+        RunOptions(mhe_residual_weights="white")
 
 
 def test_a_users_drive_log_is_replayed(tmp_path: Path) -> None:
