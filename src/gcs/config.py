@@ -184,13 +184,15 @@ class PlannerConfig:
             about half of the steps reach a genuine local min-max point (the rest fall back to the
             previous plan); of 10, 30, 40, 45, 50, 55, 60 and 100, 55 is the smallest measured to
             converge on >= 99 % of the steps of every case over 6 seeds (``planner-bench --lambda-d 55
-            --seeds 3``; 50 gives 98.3 % in one seed of one case). Set 10 to fly the paper's weights.
+            --seeds 3``; 50 gives 98.3 % in one seed of one case; measured with the plain residual
+            norm). Set 10, with mhe_residual_weights = "paper", to fly the paper's formulation.
         mhe_residual_weights: ``noise`` (default) weighs each aircraft's heading and roll residual in
             eq. (10)'s measurement term by (sigma_position / sigma_euler)^2, so that the estimator
             cannot trade an initial-heading error for a crosswind; ``paper`` is the plain norm of eq.
-            (10). On the planner's truth simulation (lambda_d = 55, 3 m/s wind, 10 seeds) the wind
-            estimate's mean over 45-75 s is within 0.5 m/s of the truth in 10 of 10 seeds with
-            ``noise`` and 7 of 10 with ``paper`` (see planner.params.TrackingParams).
+            (10). On the planner's truth simulation (lambda_d = 55, 3 m/s wind, seeds 0-9, the
+            scenario of tests/planner/test_mpcmhe.py, which runs seeds 0-4) the wind estimate's mean
+            over 45-75 s is within 0.5 m/s of the truth in 10 of 10 seeds with ``noise`` and 7 of 10
+            with ``paper`` (see planner.params.TrackingParams). ``noise`` needs both sigmas > 0.
         past_horizon, future_horizon: L and K.
         max_iterations, max_attempts, time_budget_s, seed: solver options.
         sigma_position_m, sigma_altitude_m, sigma_euler_deg: geolocation noise of eq. (6).
@@ -226,6 +228,9 @@ class PlannerConfig:
         _check(self.kind in ("minmax", "standoff"), "planner.kind must be 'minmax' or 'standoff'")
         _check(self.mhe_residual_weights in ("paper", "noise"),
                "planner.mhe_residual_weights must be 'paper' or 'noise'")
+        _check(self.mhe_residual_weights == "paper" or min(self.sigma_position_m, self.sigma_euler_deg) > 0.0,
+               'planner.mhe_residual_weights = "noise" weighs residuals by the noise: it needs '
+               'sigma_position_m > 0 and sigma_euler_deg > 0 (or set "paper")')
         _check(self.sample_period_s > 0.0, "planner.sample_period_s must be > 0")
         _check(all(s > 0.0 for s in self.airspeeds_mps), "planner.airspeeds_mps must be > 0")
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")

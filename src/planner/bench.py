@@ -13,7 +13,8 @@ pools all steps of all seeds into one row; the closed loop is chaotic (a seed de
 trajectory visits the rare steps where no attempt converges), so one seed's conv% is a noisy figure:
 the row shows the per-seed range too. ``--lambda-d`` replaces Table 1's lambda_d = 10 everywhere in
 eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K-1}
-differently (both are deviations from the paper, for comparison; the default is Table 1).
+differently; ``--mhe-residual-weights noise`` whitens the aircraft's residuals as the daemon does
+(all three are deviations from the paper, for comparison; the default is Table 1 and eq. (10)).
 ``--compare-lambda-d X`` prints Table 1's figures and then those with lambda_d = X (the JSON then has
 a "comparison" entry): with 10, 30, 40, 45, 50, 55, 60 and 100 tried, 55 is the smallest with
 which >= 99 % of the steps converged in all nine cases over 6 seeds (``--seeds 3`` and

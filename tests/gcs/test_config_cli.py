@@ -85,7 +85,7 @@ def test_cli_reports_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
 def test_cost_weights_reach_the_planner_params() -> None:
     """lambda_d defaults to the project's 55 and the residuals to noise weighting (Table 1 has 10,
     which converges on about half of the steps, and the plain norm); flags set the paper's values, and
-    every weight ends up in the planner's TrackingParams (the configuration that
+    every weight ends up in the planner's TrackingParams (the weights that
     tests/planner/test_mpcmhe.py closes the loop with)."""
     from gcs.tracker import TrackerCore
 
@@ -105,3 +105,9 @@ def test_cost_weights_reach_the_planner_params() -> None:
         config_from_args(build_parser().parse_args(["run", "--planner-lambda-d", "0"]))
     with pytest.raises(ConfigError, match="mhe_residual_weights"):
         config_from_args(build_parser().parse_args(["run", "--planner-mhe-residual-weights", "white"]))
+    # noise weighting divides by the noise: a zero sigma is a config error, not a start-up crash
+    with pytest.raises(ConfigError, match="sigma_euler_deg > 0"):
+        config_from_args(build_parser().parse_args(["run", "--planner-sigma-euler-deg", "0"]))
+    flat = config_from_args(build_parser().parse_args(
+        ["run", "--planner-sigma-euler-deg", "0", "--planner-mhe-residual-weights", "paper"]))
+    assert TrackerCore(flat)._params_for((1, 2), {1: 40.0, 2: 45.0}).angle_residual_weight == 1.0

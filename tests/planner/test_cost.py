@@ -116,5 +116,7 @@ def test_residual_weights_are_validated() -> None:
 
     with pytest.raises(InvalidParameterError, match="mhe_residual_weights"):
         TrackingParams(mhe_residual_weights="whitened")
-    with pytest.raises(InvalidParameterError, match="sigma_euler_rad > 0"):
-        TrackingParams(mhe_residual_weights="noise", noise=GeolocationNoise(sigma_euler_rad=0.0))
+    for noise in (GeolocationNoise(sigma_euler_rad=0.0), GeolocationNoise(sigma_position_m=0.0)):
+        with pytest.raises(InvalidParameterError, match="sigma_position_m > 0 and sigma_euler_rad > 0"):
+            TrackingParams(mhe_residual_weights="noise", noise=noise)
+    assert TrackingParams(noise=GeolocationNoise(sigma_euler_rad=0.0)).angle_residual_weight == 1.0

@@ -206,8 +206,9 @@ def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) 
 
 @pytest.fixture(scope="module")
 def daemon_problem() -> MpcMheProblem:
-    """The daemon's planner configuration (gcs.config.PlannerConfig, checked in
-    tests/gcs/test_config_cli.py): lambda_d = 55, noise-weighted residuals."""
+    """The cost weights of the daemon's planner (gcs.config.PlannerConfig's defaults, checked in
+    tests/gcs/test_config_cli.py): lambda_d = 55, noise-weighted residuals; the other parameters are
+    Table 1's and the truth simulation's (its roll bandwidth, not the emulator's)."""
     return MpcMheProblem(TrackingParams(lambda_d=55.0, mhe_residual_weights="noise"))
 
 
