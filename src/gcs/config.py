@@ -186,6 +186,12 @@ class PlannerConfig:
             converge on >= 99 % of the steps of every case over 6 seeds (``planner-bench --lambda-d 55
             --seeds 3``; 50 gives 98.3 % in one seed of one case; measured with the plain residual
             norm). Set 10, with mhe_residual_weights = "paper", to fly the paper's formulation.
+        lambda_d_one_aircraft: lambda_d when the plan is for one aircraft (one configured, or the
+            only one left of a team): a lone aircraft's stage cost g = (beta1 + beta2) r^2 is about
+            twice as convex in the target's position as a pair's, so the target's problem needs more
+            concavity. On the truth simulation (noise-weighted residuals; cv-3, driver-0, evasive-3,
+            seeds 0-1, 150 steps each) 55 converges on 86 % of the steps and 60 on 88 %, 65, 70, 80
+            and 100 on 100 %; 80 keeps a margin above that edge.
         mhe_residual_weights: ``noise`` (default) weighs each aircraft's heading and roll residual in
             eq. (10)'s measurement term by (sigma_position / sigma_euler)^2, so that the estimator
             cannot trade an initial-heading error for a crosswind; ``paper`` is the plain norm of eq.
@@ -210,6 +216,7 @@ class PlannerConfig:
     beta2: float = 0.002
     lambda_u: float = 5.0
     lambda_d: float = 55.0
+    lambda_d_one_aircraft: float = 80.0
     lambda_n: float = 40.0
     mhe_residual_weights: str = "noise"
     past_horizon: int = 8
@@ -236,7 +243,7 @@ class PlannerConfig:
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")
         _check(self.roll_bandwidth_per_s > 0.0, "planner.roll_bandwidth_per_s must be > 0")
         _check(0.0 < self.max_roll_deg < 89.0, "planner.max_roll_deg must be in (0, 89)")
-        for name in ("beta1", "beta2", "lambda_u", "lambda_d", "lambda_n"):
+        for name in ("beta1", "beta2", "lambda_u", "lambda_d", "lambda_d_one_aircraft", "lambda_n"):
             _check(getattr(self, name) > 0.0, f"planner.{name} must be > 0")
         _check(self.past_horizon >= 1 and self.future_horizon >= 1, "planner horizons must be >= 1")
         _check(self.max_iterations >= 1 and self.max_attempts >= 1, "planner iterations/attempts >= 1")

@@ -368,7 +368,7 @@ class TrackerCore:
             beta1=p.beta1,
             beta2=p.beta2,
             lambda_u=p.lambda_u,
-            lambda_d=p.lambda_d,
+            lambda_d=p.lambda_d_one_aircraft if len(sysids) == 1 else p.lambda_d,
             lambda_n=p.lambda_n,
             mhe_residual_weights=p.mhe_residual_weights,
             sample_period_s=p.sample_period_s,

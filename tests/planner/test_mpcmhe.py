@@ -224,6 +224,29 @@ def test_closed_loop_wind_estimate_in_the_daemon_configuration(daemon_problem: M
     assert np.percentile(errors, 90) < 1.5
 
 
+@pytest.mark.slow
+def test_a_lone_aircraft_converges_with_the_daemons_one_aircraft_weight() -> None:
+    """One aircraft (configured alone, or the survivor of a pair) with gcs.config.PlannerConfig's
+    lambda_d_one_aircraft = 80: its g is about twice as convex in the target's position as a pair's;
+    measured, lambda_d = 55 converges on 86 % of such steps, 80 on all of them."""
+    params = TrackingParams.for_aircraft(1, lambda_d=80.0, mhe_residual_weights="noise")
+    ctl = MpcMhe(params, SolverOptions(time_budget_s=30.0))
+    sim = _sim(params, wind=(3.0, 0.0), seed=0)
+    u = sim.truth_state[3:4].copy()
+    converged, dists = [], []
+    for k in range(90):
+        res = ctl.step(sim.measure())
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        if k >= 20:
+            converged.append(res.status is PlanStatus.CONVERGED)
+            dists.append(float(sim.true_distances_m()[0]))
+        sim.advance(u)
+    assert np.mean(converged) >= 0.97
+    assert np.mean(dists) < 110.0
+    assert np.max(dists) < 250.0
+
+
 def test_future_lambda_d_changes_only_the_future_acceleration_weight() -> None:
     from planner.mpcmhe import MpcMheTuning
 
