@@ -189,9 +189,10 @@ class PlannerConfig:
         lambda_d_one_aircraft: lambda_d when the plan is for one aircraft (one configured, or the
             only one left of a team): a lone aircraft's stage cost g = (beta1 + beta2) r^2 is about
             twice as convex in the target's position as a pair's, so the target's problem needs more
-            concavity. On the truth simulation (noise-weighted residuals; cv-3, driver-0, evasive-3,
-            seeds 0-1, 150 steps each) 55 converges on 86 % of the steps and 60 on 88 %, 65, 70, 80
-            and 100 on 100 %; 80 keeps a margin above that edge.
+            concavity. ``planner-bench --aircraft 1 --mhe-residual-weights noise --seeds 3``: with
+            --lambda-d 55 the nine cases converge on 83-91 % of the steps (98 % evasive-6), mean
+            9-38 ms; with 80 on 100 % in every case, mean 5.5-6.8 ms. On three of the cases (2 seeds,
+            150 steps) 60 gave 88 %, and 65, 70 and 100 gave 100 %; 80 keeps a margin above that edge.
         mhe_residual_weights: ``noise`` (default) weighs each aircraft's heading and roll residual in
             eq. (10)'s measurement term by (sigma_position / sigma_euler)^2, so that the estimator
             cannot trade an initial-heading error for a crosswind; ``paper`` is the plain norm of eq.

@@ -7,7 +7,8 @@ d*_{k|k}), casual-driver target; wind 0, 3, 6 m/s, East for the first two and so
 machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (C on a 2.3 GHz i7).
 
 Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--seeds N|a,b,..] [--json PATH]
-[--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X] [--mhe-residual-weights paper|noise]``.
+[--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X] [--mhe-residual-weights paper|noise]
+[--aircraft N]``.
 ``--seeds`` runs each case once per seed (truth simulation noise, casual driver and restarts) and
 pools all steps of all seeds into one row; the closed loop is chaotic (a seed decides whether the
 trajectory visits the rare steps where no attempt converges), so one seed's conv% is a noisy figure:
@@ -209,7 +210,8 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
     ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
     multi = len(seeds) > 1
     seed_txt = f"seeds {','.join(map(str, seeds))} pooled" if multi else f"seed {seeds[0]}"
-    print(f"planner-bench: lambda_d = {params.lambda_d} (future d: {ldf}), MHE residual weights "
+    print(f"planner-bench: {params.n_aircraft} aircraft, lambda_d = {params.lambda_d} (future d: {ldf}), "
+          f"MHE residual weights "
           f"{params.mhe_residual_weights!r}, {steps} steps/case "
           f"({WARMUP_STEPS} warm-up), {seed_txt}, build {build_s:.1f} s, compiled={problem.solver.compiled}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
@@ -236,7 +238,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
               flush=True)
     load1 = os.getloadavg()
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    return {"lambda_d": params.lambda_d, "lambda_d_future": ldf,
+    return {"n_aircraft": params.n_aircraft, "lambda_d": params.lambda_d, "lambda_d_future": ldf,
             "mhe_residual_weights": params.mhe_residual_weights, "steps": steps, "seeds": seeds,
             "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
             "time_budget_s": options.time_budget_s, "results": results}
@@ -273,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="weights of eq. (10)'s measurement residuals: 'paper' (the plain norm, Table 1) or "
                          "'noise' (each aircraft's heading and roll residual whitened by its noise, as the "
                          "daemon does; see TrackingParams.mhe_residual_weights)")
+    ap.add_argument("--aircraft", type=int, default=2, metavar="N",
+                    help="number of aircraft (default: 2, the paper's; altitudes 40, 45, 50, ... m)")
     ap.add_argument("--seed", type=int, default=0, help="seed of a single run (ignored with --seeds)")
     ap.add_argument("--seeds", default=None,
                     help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
@@ -286,7 +290,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in names if c not in CASES]
     if unknown:
         ap.error(f"unknown cases {unknown}; choose from {list(CASES)}")
-    params = TrackingParams(mhe_residual_weights=args.mhe_residual_weights)
+    if args.aircraft < 1:
+        ap.error("--aircraft must be >= 1")
+    params = TrackingParams.for_aircraft(args.aircraft, mhe_residual_weights=args.mhe_residual_weights)
     if args.lambda_d is not None:
         params = replace(params, lambda_d=args.lambda_d)
     try:

@@ -23,6 +23,7 @@ def test_planner_bench_short_run_writes_json(tmp_path: Path) -> None:
     assert "cv-3" in proc.stdout
     data = json.loads(out.read_text())
     assert data["lambda_d"] == 10.0
+    assert data["n_aircraft"] == 2
     assert data["lambda_d_future"] == 10.0
     assert data["steps"] == 36
     assert data["seeds"] == [0, 1]
