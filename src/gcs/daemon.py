@@ -452,43 +452,28 @@ class Daemon:
         Each request stands alone (a lost ACK for one must not cancel the others) and the HOME request
         is repeated (bounded) because the origin, and so every tick, waits for it."""
         assert self.link is not None
-        lc = self.config.link
-        interval_us = 1e6 / lc.telemetry_rate_hz
+        interval_us = 1e6 / self.config.link.telemetry_rate_hz
         for msg_id in STREAMED_MESSAGE_IDS:
-            try:
-                await self.link.command_long(
-                    sysid,
-                    dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (msg_id, interval_us),
-                    timeout_s=lc.command_timeout_s,
-                    retries=lc.command_retries,
-                )
-            except CommandError as exc:
-                log.warning("system %d: stream request failed: %s", sysid, exc)
+            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), "stream")
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
                 break
-            try:
-                await self.link.command_long(
-                    sysid,
-                    dialect.MAV_CMD_REQUEST_MESSAGE,
-                    (dialect.MAVLINK_MSG_ID_HOME_POSITION,),
-                    timeout_s=lc.command_timeout_s,
-                    retries=lc.command_retries,
-                )
-            except CommandError as exc:
-                log.warning("system %d: HOME_POSITION request failed: %s", sysid, exc)
+            await self._request(sysid, dialect.MAV_CMD_REQUEST_MESSAGE,
+                                (dialect.MAVLINK_MSG_ID_HOME_POSITION,), "HOME_POSITION")
             await asyncio.sleep(0.5)
+        await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6), "SYSTEM_TIME stream", logging.INFO)
+
+    async def _request(self, sysid: int, command: int, params: tuple[float, ...], what: str,
+                       level: int = logging.WARNING) -> None:
+        """One COMMAND_LONG with the link's timeout and retries; a failure is logged, not raised."""
+        assert self.link is not None
+        lc = self.config.link
         try:
-            await self.link.command_long(
-                sysid,
-                dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6),
-                timeout_s=lc.command_timeout_s,
-                retries=lc.command_retries,
-            )
+            await self.link.command_long(sysid, command, params, timeout_s=lc.command_timeout_s,
+                                         retries=lc.command_retries)
         except CommandError as exc:
-            log.info("system %d: SYSTEM_TIME stream request failed: %s", sysid, exc)
+            log.log(level, "system %d: %s request failed: %s", sysid, what, exc)
 
     # -- monitor ---------------------------------------------------------------------------------
     async def _monitor(self) -> None:
