@@ -27,6 +27,7 @@ from experiments.report import CaseSummary, report_json, report_markdown, summar
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
 from gcs.config import PlannerConfig
+from planner.params import MHE_RESIDUAL_WEIGHTS
 
 __all__ = ["main", "parse_seeds"]
 
@@ -85,7 +86,7 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
                         f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")
-    p.add_argument("--mhe-residual-weights", choices=("paper", "noise"), default=None,
+    p.add_argument("--mhe-residual-weights", choices=MHE_RESIDUAL_WEIGHTS, default=None,
                    help="weights of eq. (10)'s measurement residuals (default: the daemon's, "
                         f"{PlannerConfig().mhe_residual_weights}; 'paper' is the plain norm of eq. (10), "
                         "so --lambda-d 10 --mhe-residual-weights paper flies the paper's formulation)")

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from experiments.errors import ScenarioError
 from experiments.paper import SCENARIOS, WIND_SPEEDS_MPS
+from planner.params import MHE_RESIDUAL_WEIGHTS
 
 __all__ = [
     "AIRFRAMES",
@@ -151,9 +152,9 @@ class RunOptions:
             raise ScenarioError("at least one seed is needed")
         if self.jobs < 1:
             raise ScenarioError("jobs must be >= 1")
-        if self.mhe_residual_weights not in (None, "paper", "noise"):
+        if self.mhe_residual_weights is not None and self.mhe_residual_weights not in MHE_RESIDUAL_WEIGHTS:
             raise ScenarioError(f"unknown mhe_residual_weights {self.mhe_residual_weights!r}; "
-                                "choose paper or noise")
+                                f"choose from {', '.join(MHE_RESIDUAL_WEIGHTS)}")
         if self.case_timeout_s <= 0:
             raise ScenarioError("case_timeout_s must be > 0")
         if self.n_aircraft < 1 or len(self.altitudes_m) != self.n_aircraft:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.errors import ConfigError
+from planner.params import MHE_RESIDUAL_WEIGHTS
 
 __all__ = [
     "SECTIONS",
@@ -234,8 +235,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         _check(self.worker in ("process", "thread"), "planner.worker must be 'process' or 'thread'")
         _check(self.kind in ("minmax", "standoff"), "planner.kind must be 'minmax' or 'standoff'")
-        _check(self.mhe_residual_weights in ("paper", "noise"),
-               "planner.mhe_residual_weights must be 'paper' or 'noise'")
+        _check(self.mhe_residual_weights in MHE_RESIDUAL_WEIGHTS,
+               f"planner.mhe_residual_weights must be one of {', '.join(MHE_RESIDUAL_WEIGHTS)}")
         _check(self.mhe_residual_weights == "paper" or min(self.sigma_position_m, self.sigma_euler_deg) > 0.0,
                'planner.mhe_residual_weights = "noise" weighs residuals by the noise: it needs '
                'sigma_position_m > 0 and sigma_euler_deg > 0 (or set "paper")')
