@@ -7,7 +7,7 @@
 # No broker or other service is needed.
 #
 #   bash scripts/demo.sh                 # defaults (6-DOF airframe, min-max planner)
-#   bash scripts/demo.sh --planner standoff --out /tmp/demo
+#   bash scripts/demo.sh --planner standoff --out demo-standoff
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh

@@ -1,4 +1,4 @@
-"""The import rules of DESIGN.md section 1, checked on the source tree (static, via ast).
+"""The import rules of docs/DESIGN.md section 1, checked on the source tree (static, via ast).
 
 planner imports nothing of ours; mavlink_io imports nothing of ours; autopilot_sim imports neither
 planner, gcs nor experiments (its truth is an independent implementation); gcs imports neither

@@ -22,7 +22,7 @@ error of its own (ideal gimbal: the paper takes the camera's attitude error to b
 Without a ``pose`` (navigation noise off, or this block used alone) the camera draws the n_s and
 n_theta above itself, independently per frame, from :class:`CameraConfig`. The error is the outcome of that
 geometry, not a draw from a covariance; its covariance is, to first order, the model of
-reference/notes.md section 4 (tested by Monte Carlo). Frames: NED about the origin, 3-2-1 Euler
+Barber et al. 2006 (tested by Monte Carlo). Frames: NED about the origin, 3-2-1 Euler
 angles, aerospace convention. Noise draws come from a seeded ``random.Random`` per camera.
 """
 

@@ -4,8 +4,8 @@ daemon origin).
 By INTERFACES.md s.1 both origins are normally the same point (the daemon takes the first aircraft's
 HOME_POSITION, which is the emulator's world origin); then ENU = (east, north, -down) exactly. When a
 user gives the daemon a different origin, points are carried through geodetic coordinates with
-pymap3d (no hand-written geodesy, DESIGN.md s.2). :func:`check_origins` refuses origins further apart
-than a tolerance unless the caller allows the conversion.
+pymap3d (no hand-written geodesy, docs/DESIGN.md section 2). :func:`check_origins` refuses origins
+further apart than a tolerance unless the caller allows the conversion.
 """
 
 from __future__ import annotations

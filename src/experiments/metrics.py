@@ -1,6 +1,6 @@
 """The paper's performance measures (section 0.4, Tables 2-5) as pure functions of arrays.
 
-Definitions (reference/paper.md s.0.4 and paper_tables.json notes), all over the steady-state window
+Definitions (the paper s.0.4 and planner/data/paper_tables.json notes), all over the steady-state window
 (the 300 s after the 30 s warm-up), sampled at the control ticks t = k T_s:
 
 - r_j: true 3-D distance from aircraft j to the target on the ground plane (truth log).

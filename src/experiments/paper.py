@@ -1,17 +1,16 @@
-"""The paper's published numbers (Tables 1-5 of reference/paper.md, section 0.4) as typed objects.
+"""The paper's published numbers (Tables 1-5, section 0.4) as typed objects.
 
-The data file ``experiments/data/paper_tables.json`` is a verbatim copy of
-``shared/reference/paper_tables.json``; this module only gives it names.
+The data live once, in the planner's package data (:func:`planner.paper_tables.paper_tables_json`);
+this module only gives them names.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from importlib import resources
 from typing import Any
 
 from experiments.errors import ScenarioError
+from planner.paper_tables import paper_tables_json
 
 __all__ = [
     "COMPUTE_COLUMNS",
@@ -74,9 +73,8 @@ def _by_wind(block: dict[str, list[float]], names: list[str]) -> dict[str, dict[
 
 
 def load_paper_tables() -> PaperTables:
-    """Read the bundled copy of paper_tables.json."""
-    text = resources.files("experiments").joinpath("data/paper_tables.json").read_text(encoding="utf-8")
-    raw = json.loads(text)
+    """The paper's tables, named."""
+    raw = paper_tables_json()
     try:
         rows = raw["tables345_tracking"]["rows"]
         columns = raw["table2_compute"]["columns"]

@@ -25,7 +25,7 @@ from experiments.errors import ProcessExitError, ProcessStartError, ProcessTimeo
 
 __all__ = ["ManagedProcess", "ProgramSpec", "argv_to_text", "child_environment", "resolve_program", "running"]
 
-#: Environment of every child: single-threaded BLAS (2 cores shared, DESIGN.md s.3), unbuffered logs.
+#: Environment of every child: single-threaded BLAS (docs/DESIGN.md section 3), unbuffered logs.
 _CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",

@@ -8,7 +8,7 @@ worker, and streams roll setpoints back, within the failsafe rules of :mod:`gcs.
 import os as _os
 
 # Single-threaded BLAS for the daemon and its planner worker (the solver's ~70x70 matrices are 10-100x
-# slower with threaded BLAS, reference notes s.1); it only works before numpy's first import, which the
+# slower with threaded BLAS, docs/DESIGN.md section 3); it only works before numpy's first import, which the
 # imports below trigger. An operator's own setting wins.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import logging
 import os
 import sys
@@ -43,7 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gcs", description="Cooperative target-tracking ground control daemon"
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, help_text in (("run", "run the daemon"), ("config", "print the effective configuration")):
+    commands = (
+        ("run", "run the daemon"),
+        ("config", "print the effective configuration as TOML (gcs run --config reads it back)"),
+    )
+    for name, help_text in commands:
         p = sub.add_parser(name, help=help_text)
         p.add_argument("--config", help="TOML configuration file")
         defaults = GcsConfig()
@@ -93,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gcs: configuration error: {exc}", file=sys.stderr)
         return 2
     if args.command == "config":
-        print(json.dumps(config.as_dict(), indent=2, default=str))
+        print(config.as_toml(), end="")
         return 0
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")

@@ -10,6 +10,7 @@ receives a :class:`GcsConfig`.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import types
@@ -310,7 +311,7 @@ class SetpointConfig:
 
 @dataclass(frozen=True, slots=True)
 class MqttConfig:
-    """Optional MQTT bridge (DESIGN.md section 6).
+    """Optional MQTT bridge (schema: docs/MQTT.md).
 
     Attributes:
         enabled: connect to the broker.
@@ -432,6 +433,13 @@ class GcsConfig:
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {name: _as_dict(getattr(self, name)) for name in SECTIONS}
 
+    def as_toml(self) -> str:
+        """The configuration as a TOML document that :func:`load_config` reads back unchanged."""
+        return "\n".join(
+            f"[{name}]\n" + "".join(f"{key} = {_toml_value(value)}\n" for key, value in options.items())
+            for name, options in self.as_dict().items()
+        )
+
 
 SECTIONS: dict[str, type[Any]] = {
     "link": LinkConfig,
@@ -443,6 +451,27 @@ SECTIONS: dict[str, type[Any]] = {
     "recorder": RecorderConfig,
     "origin": OriginConfig,
 }
+
+
+def _toml_value(value: Any) -> str:
+    """One option's value in TOML syntax (the option types of :func:`coerce`: bool, int, float, str
+    and tuples of them)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        # a JSON string with raw UTF-8 is a TOML basic string, once DEL (legal in JSON) is escaped
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ConfigError(f"cannot write {value!r} as TOML")
 
 
 def _as_dict(section: Any) -> dict[str, Any]:

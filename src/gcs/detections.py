@@ -1,5 +1,5 @@
 """Camera detections of the ground target: from CAMERA_TRACKING_GEO_STATUS (MAVLink, camera component
-100) and from MQTT JSON (DESIGN.md section 6). Pure parsing and validation; bad input yields a reason,
+100) and from MQTT JSON (schema: docs/MQTT.md). Pure parsing and validation; bad input yields a reason,
 never an exception.
 """
 

@@ -1,4 +1,4 @@
-"""The one place where MAVLink's frames meet the planner's (DESIGN.md section 2).
+"""The one place where MAVLink's frames meet the planner's (docs/DESIGN.md section 2).
 
 MAVLink: positions geodetic (lat/lon degE7, altitude AMSL mm) or NED; yaw from North, clockwise
 positive; positive roll = right wing down = right turn. Planner (paper, eq. 2-8): East-North-Up [m]

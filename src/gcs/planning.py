@@ -67,7 +67,7 @@ class _Cache:
 _PROCESS_CACHE: _Cache | None = None
 
 #: BLAS/OpenMP thread counts for the solver: its matrices are ~70x70, where a threaded BLAS is 10-100x
-#: slower (reference notes s.1). They must be in the environment before numpy is imported.
+#: slower (docs/DESIGN.md section 3). They must be in the environment before numpy is imported.
 SINGLE_THREAD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",

@@ -49,6 +49,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
+from planner.paper_tables import paper_tables_json  # noqa: E402
 from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams  # noqa: E402
 from planner.types import PlanStatus  # noqa: E402
 
@@ -64,24 +65,10 @@ for _w in (0, 3, 6):
     CASES[f"evasive-{_w}"] = ("evasive", (float(_w), 0.0))
     CASES[f"driver-{_w}"] = ("log", (_w * _SE[0], _w * _SE[1]))
 
-#: Table 2 of the paper (min, mean, std [ms], % converged), used when paper_tables.json is absent.
-#: Source: Quintero, Copp, Hespanha, "Robust coordination of small UAVs for vision-based target
-#: tracking using output-feedback MPC with MHE", Table 2.
-_TABLE2_EMBEDDED: dict[str, dict[str, list[float]]] = {
-    "const_vel": {"0": [30, 37, 19, 93], "3": [30, 90, 61, 94], "6": [29, 82, 56, 95]},
-    "evasive": {"0": [31, 49, 26, 97], "3": [31, 45, 26, 97], "6": [30, 45, 30, 99]},
-    "log": {"0": [30, 42, 24, 92], "3": [30, 51, 37, 91], "6": [30, 54, 29, 95]},
-}
-_TABLES_PATH = Path("/work/shared/reference/paper_tables.json")
-
-
 def _table2() -> tuple[dict[str, dict[str, list[float]]], str]:
-    try:
-        data = json.loads(_TABLES_PATH.read_text())
-        t2 = data["table2_compute"]
-        return {k: t2[k] for k in ("const_vel", "evasive", "log")}, str(_TABLES_PATH)
-    except (OSError, KeyError, ValueError):
-        return _TABLE2_EMBEDDED, "embedded copy of the paper's Table 2"
+    """Table 2 of the paper (min, mean, std [ms], % converged) per scenario and wind, and its source."""
+    t2 = paper_tables_json()["table2_compute"]
+    return {k: t2[k] for k in ("const_vel", "evasive", "log")}, "the paper's Table 2"
 
 
 def _target(scenario: str, seed: int) -> Any:

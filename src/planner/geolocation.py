@@ -8,14 +8,14 @@ Frames and conventions:
 - Aircraft attitudes are the 3-2-1 Euler angles ``(roll, pitch, yaw)`` [rad] of the body
   (Forward-Right-Down) frame with respect to North-East-Down, i.e. the MAVLink/aerospace
   convention (yaw from North, clockwise; positive roll = right wing down). The paper's planner
-  angles convert as ``roll_ned = -phi`` and ``yaw_ned = pi/2 - psi`` (DESIGN.md section 2).
+  angles convert as ``roll_ned = -phi`` and ``yaw_ned = pi/2 - psi`` (docs/DESIGN.md section 2).
 - A line of sight is expressed in the body frame: the gimbal angles relative to the body are
   taken as exact, so the camera's attitude error is the aircraft's attitude error (paper, 0.2.3).
 
 The geolocation of eq. (6) is ``o_hat = s_hat + r_hat T(theta_hat) u``: the line of sight from
 the (noisy) aircraft position ``s_hat`` rotated by the (noisy) attitude ``theta_hat`` and
-intersected with the ground plane. Its first-order error covariance (Barber et al. 2006;
-reference/notes.md section 4) has three independent contributions::
+intersected with the ground plane. Its first-order error covariance (Barber, Redding, McLain, Beard &
+Taylor 2006; Beard & McLain ch. 13) has three independent contributions::
 
     P = sigma_p^2 I_2                                  (GPS North/East error, added directly)
       + sigma_a^2 (l_h / l_d)(l_h / l_d)^T             (altitude error scales the ground range)
@@ -24,7 +24,7 @@ reference/notes.md section 4) has three independent contributions::
 where ``l = (l_h, l_d)`` is the line of sight (horizontal part, downward part), ``G`` maps the
 Euler-angle errors to a small rotation vector and ``J_w`` is the sensitivity of the ground
 intersection to that rotation. In level flight (pitch 0) ``G G^T = I`` and this reduces to the
-closed form of notes.md: variance ``sigma_theta^2 rho^4 / h^2`` along the range and
+closed form of Barber et al. 2006: variance ``sigma_theta^2 rho^4 / h^2`` along the range and
 ``sigma_theta^2 rho^2`` across it, with ``rho^2 = r^2 + h^2``.
 
 Accuracy: the first-order model is what the paper uses and what the planner and the simulation use.
@@ -160,7 +160,7 @@ def camera_geolocation_covariance(
     """First-order covariance P_j [m^2] of one camera's East-North geolocation error (eq. 6).
 
     ``P = sigma_p^2 I + sigma_a^2 (l_h/l_d)(l_h/l_d)^T + J_w G Sigma_theta G^T J_w^T`` (module
-    docstring; Barber et al. 2006, reference/notes.md section 4). It grows like rho^4 / h^2 along
+    docstring; Barber et al. 2006). It grows like rho^4 / h^2 along
     the viewing direction and like rho^2 across it, and is circular (sigma_p^2 + sigma_theta^2 h^2)
     directly overhead.
 

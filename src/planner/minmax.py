@@ -1,6 +1,6 @@
 """A primal-dual interior-point method for local saddle points of constrained min-max problems.
 
-Problem (notes.md section 1, after Copp & Hespanha's method for MPC/MHE):
+Problem (after Copp & Hespanha's method for MPC/MHE):
 
     min_u max_z f(u, z; p)   subject to  Fu(u; p) >= 0  (min player),  Fz(u, z; p) >= 0  (max player).
 
@@ -104,7 +104,7 @@ class MinMaxStatus(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class MinMaxSettings:
-    """Settings of one solve (defaults follow notes.md section 1).
+    """Settings of one solve (defaults follow docs/SOLVER.md).
 
     Attributes:
         max_iterations: Newton iterations.

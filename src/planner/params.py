@@ -16,7 +16,7 @@ from planner.errors import InvalidParameterError
 __all__ = ["MHE_RESIDUAL_WEIGHTS", "GeolocationNoise", "SolverOptions", "TrackingParams"]
 
 #: Roll-loop bandwidth alpha_phi [1/s] used until the emulator's identified value is fed in. The paper
-#: does not give it (reference/paper_tables.json, notes); 1/alpha_phi = 0.5 s is typical of a small
+#: does not give it (planner/data/paper_tables.json, notes); 1/alpha_phi = 0.5 s is typical of a small
 #: fixed-wing autopilot's roll loop.
 DEFAULT_ROLL_BANDWIDTH_PER_S = 2.0
 #: values of TrackingParams.mhe_residual_weights

@@ -44,7 +44,7 @@ def test_zero_noise_geolocation_is_exact(
 def _first_order_covariance(
     r: float, h: float, bearing: float, roll: float, pitch: float, yaw: float, sp: float, sa: float, st: float
 ) -> np.ndarray:
-    """reference/notes.md section 4: P = J Sigma_abc J^T (+ altitude, + GPS), written independently."""
+    """Barber et al. 2006: P = J Sigma_abc J^T (+ altitude, + GPS), written independently."""
     rho2 = r * r + h * h
     e_r = np.array([math.cos(bearing), math.sin(bearing), 0.0])
     e_d = np.array([0.0, 0.0, 1.0])

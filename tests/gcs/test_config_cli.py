@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -79,7 +80,40 @@ def test_cli_reports_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--planner-kind", "magic"]) == 2
     assert "planner.kind" in capsys.readouterr().err
     assert main(["config", "--planner", "standoff"]) == 0
-    assert '"kind": "standoff"' in capsys.readouterr().out
+    assert 'kind = "standoff"' in capsys.readouterr().out
+
+
+def test_printed_config_reads_back(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`gcs config` prints TOML that `--config` reads back into the same configuration: every option
+    changed from its default (lists, NaN origin, strings with quotes and non-ASCII, bools) survives."""
+    flags = [
+        "--planner-altitudes-m", "40,45.5", "--planner-kind", "standoff", "--link-listen",
+        "127.0.0.1:14550,0.0.0.0:14560", "--link-signing-passphrase", 'a "quoted" \\ pass \u00e9\u00df',
+        "--engagement-auto-engage", "false", "--recorder-run-log", "r.jsonl",
+        "--safety-max-state-age-s", "0.75",
+    ]
+    assert main(["config", *flags]) == 0
+    printed = capsys.readouterr().out
+    path = tmp_path / "gcs.toml"
+    path.write_text(printed, encoding="utf-8")
+    expected = config_from_args(build_parser().parse_args(["run", *flags]))
+    back = load_config(path)
+    assert _nan_as_text(back.as_dict()) == _nan_as_text(expected.as_dict())
+    assert back.planner.altitudes_m == (40.0, 45.5)
+    assert back.engagement.auto_engage is False
+    assert back.link.signing_passphrase == expected.link.signing_passphrase
+    assert math.isnan(back.origin.lon_deg)  # NaN (unset) survives as TOML's nan
+    # and a second print is the same text
+    assert main(["config", "--config", str(path)]) == 0
+    assert capsys.readouterr().out == printed
+
+
+def _nan_as_text(config: dict[str, dict[str, object]]) -> dict[str, dict[str, object]]:
+    """The configuration with NaN (an unset origin) replaced by a marker, so that equality sees it."""
+    return {
+        section: {k: "nan" if isinstance(v, float) and math.isnan(v) else v for k, v in options.items()}
+        for section, options in config.items()
+    }
 
 
 def test_cost_weights_reach_the_planner_params() -> None:
@@ -114,3 +148,14 @@ def test_cost_weights_reach_the_planner_params() -> None:
     flat = config_from_args(build_parser().parse_args(
         ["run", "--planner-sigma-euler-deg", "0", "--planner-mhe-residual-weights", "paper"]))
     assert TrackerCore(flat)._params_for((1, 2), {1: 40.0, 2: 45.0}).angle_residual_weight == 1.0
+
+
+def test_example_config_for_real_aircraft_loads() -> None:
+    """examples/gcs.toml, the README's configuration for two real aircraft, is valid and says what it
+    promises: signing required, operator engagement, two aircraft at configured altitudes."""
+    c = load_config(Path(__file__).resolve().parents[2] / "examples" / "gcs.toml")
+    assert c.link.signing_required
+    assert c.link.signing_enabled
+    assert c.engagement.auto_engage is False
+    assert c.engagement.sysids == (1, 2)
+    assert c.planner.altitudes_m == (40.0, 45.0)

@@ -1,5 +1,5 @@
 """The daemon against the real emulator (in-process, loopback UDP, lockstep, kinematic): the frames
-check of DESIGN.md section 2 and the PX4 profile (OFFBOARD after a setpoint pre-stream)."""
+check of docs/DESIGN.md section 2 and the PX4 profile (OFFBOARD after a setpoint pre-stream)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Frame conversions at the gcs boundary (DESIGN.md section 2), checked against independent answers:
+"""Frame conversions at the gcs boundary (docs/DESIGN.md section 2), checked against independent answers:
 pymavlink's own quaternion code and the ArduPlane turn convention."""
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 system id (so routing, CRC and parsing all accept them): every message of the dialect with NaN, +-inf,
 +-1e38, integer extremes and random strings in its fields, interleaved with real ticks.
 
-What must hold (DESIGN.md: the daemon never crashes on what arrives from the network): the daemon keeps
+What must hold (docs/DESIGN.md: the daemon never crashes on what arrives from the network): the daemon keeps
 running and ticking, everything it sends back is a finite roll setpoint within the roll limit, the
 hostile values are rejected (counted), and it still stops cleanly. Seeded, so a failure reproduces.
 """

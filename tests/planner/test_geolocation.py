@@ -81,7 +81,7 @@ def test_line_of_sight_and_geolocation_are_inverse(
 def test_level_flight_covariance_is_the_closed_form_of_barber(
     range_m: float, azimuth_rad: float, height_m: float
 ) -> None:
-    """notes.md section 4: sigma_theta^2 rho^4/h^2 + sigma_a^2 r^2/h^2 + sigma_p^2 along the range,
+    """Barber et al. 2006: sigma_theta^2 rho^4/h^2 + sigma_a^2 r^2/h^2 + sigma_p^2 along the range,
     sigma_theta^2 rho^2 + sigma_p^2 across it; independent of roll and heading in level flight."""
     aircraft = np.array([3.0, -4.0, height_m])
     along = np.array([math.cos(azimuth_rad), math.sin(azimuth_rad)])
