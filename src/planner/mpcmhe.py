@@ -219,7 +219,8 @@ class MpcMhe:
             self.last_solution = None
 
     def step(self, measurement: Measurement) -> PlanResult:
-        """Consume y_k and u_{k-1}; return u_k and the estimates (never raises on a valid Measurement)."""
+        """Consume y_k and u_{k-1}; return u_k and the estimates. A numerical breakdown of the step is a
+        FAILED result (the caller applies its fallback); any other exception is a bug and propagates."""
         t0 = time.perf_counter()
         with self._lock:
             if measurement.n_aircraft != self.params.n_aircraft:
@@ -232,7 +233,9 @@ class MpcMhe:
                                   solve_time_s=time.perf_counter() - t0)
             try:
                 return self._solve_step(t0)
-            except Exception:
+            except (np.linalg.LinAlgError, ArithmeticError):
+                # a numerical breakdown of this step (a factorisation or an overflow the solver's own
+                # safeguards did not catch) is a failed step; anything else is a bug and propagates
                 self._prev = None
                 ubar = self.params.max_roll_rad
                 return PlanResult(status=PlanStatus.FAILED,
