@@ -32,11 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
 from gcs.config import GcsConfig
 from gcs.daemon import Daemon
+from planner.blas import use_single_thread_blas
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -243,6 +241,7 @@ def main() -> None:
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-cpu", action="store_true")
     args = ap.parse_args()
+    use_single_thread_blas()
     print(f"machine: {machine()}")
     if not args.skip_latency:
         asyncio.run(latency(args.planner, args.worker, args.seconds))

@@ -27,6 +27,7 @@ from experiments.report import CaseSummary, report_json, report_markdown, summar
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
 from gcs.config import PlannerConfig
+from planner.blas import use_single_thread_blas
 from planner.params import MHE_RESIDUAL_WEIGHTS
 
 __all__ = ["main", "parse_seeds"]
@@ -234,6 +235,7 @@ def _terminate(signum: int, frame: object) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    use_single_thread_blas()  # the metrics here, and the daemon and emulator it starts
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.command == "reproduce":

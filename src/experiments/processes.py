@@ -22,16 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from experiments.errors import ProcessExitError, ProcessStartError, ProcessTimeoutError
+from planner.blas import SINGLE_THREAD_ENV
 
 __all__ = ["ManagedProcess", "ProgramSpec", "argv_to_text", "child_environment", "resolve_program", "running"]
 
 #: Environment of every child: single-threaded BLAS (docs/DESIGN.md section 3), unbuffered logs.
-_CHILD_ENV = {
-    "OPENBLAS_NUM_THREADS": "1",
-    "OMP_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "PYTHONUNBUFFERED": "1",
-}
+_CHILD_ENV = {**SINGLE_THREAD_ENV, "PYTHONUNBUFFERED": "1"}
 
 
 def child_environment(extra: Mapping[str, str] | None = None) -> dict[str, str]:

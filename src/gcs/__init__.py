@@ -5,17 +5,9 @@ target (eq. 7), runs the min-max MPC/MHE planner (eq. 11) or a standoff baseline
 worker, and streams roll setpoints back, within the failsafe rules of :mod:`gcs.safety`.
 """
 
-import os as _os
-
-# Single-threaded BLAS for the daemon and its planner worker (the solver's ~70x70 matrices are 10-100x
-# slower with threaded BLAS, docs/DESIGN.md section 3); it only works before numpy's first import, which the
-# imports below trigger. An operator's own setting wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    _os.environ.setdefault(_var, "1")
-
-from gcs.config import GcsConfig, load_config  # noqa: E402 - after the BLAS environment
-from gcs.daemon import Daemon  # noqa: E402
-from gcs.errors import (  # noqa: E402
+from gcs.config import GcsConfig, load_config
+from gcs.daemon import Daemon
+from gcs.errors import (
     CommandError,
     CommandRejectedError,
     CommandTimeoutError,

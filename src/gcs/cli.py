@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import os
 import sys
 import typing
 from collections.abc import Sequence
@@ -19,6 +18,7 @@ from typing import Any
 from gcs.config import SECTIONS, GcsConfig, coerce, field_types, load_config
 from gcs.errors import ConfigError, GcsError
 from gcs.recorder import JsonLogFormatter
+from planner.blas import use_single_thread_blas
 
 __all__ = ["build_parser", "config_from_args", "main"]
 
@@ -98,8 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "config":
         print(config.as_toml(), end="")
         return 0
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    use_single_thread_blas()  # the daemon's planner worker inherits it
     _setup_logging(config.recorder.log_level, config.recorder.log_json)
     from gcs.daemon import Daemon
 

@@ -12,15 +12,15 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import multiprocessing
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from gcs.errors import PlannerWorkerError
 from planner import Measurement, Planner, PlanResult, SolverOptions, TrackingParams
+from planner.blas import use_single_thread_blas
 
-__all__ = ["SINGLE_THREAD_ENV", "PlannerFactory", "PlannerSpec", "PlannerWorker", "make_planner"]
+__all__ = ["PlannerFactory", "PlannerSpec", "PlannerWorker", "make_planner"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,20 +66,9 @@ class _Cache:
 
 _PROCESS_CACHE: _Cache | None = None
 
-#: BLAS/OpenMP thread counts for the solver: its matrices are ~70x70, where a threaded BLAS is 10-100x
-#: slower (docs/DESIGN.md section 3). They must be in the environment before numpy is imported.
-SINGLE_THREAD_ENV = {
-    "OPENBLAS_NUM_THREADS": "1",
-    "OMP_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "BLIS_NUM_THREADS": "1",
-    "VECLIB_MAXIMUM_THREADS": "1",
-    "NUMEXPR_NUM_THREADS": "1",
-}
-
-
 def _process_init(factory: PlannerFactory) -> None:
     global _PROCESS_CACHE
+    use_single_thread_blas()
     _PROCESS_CACHE = _Cache(factory)
 
 
@@ -120,12 +109,7 @@ class PlannerWorker:
     def _new_executor(self) -> concurrent.futures.Executor:
         if self.mode == "thread":
             return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcs-planner")
-        # The worker process imports numpy while unpickling its initializer (gcs -> planner -> numpy),
-        # before any initializer code runs, so the thread limits go into the environment it inherits
-        # (unless the operator set them). The daemon's own numpy work is 2x2 fusion: single-threaded
-        # BLAS is right there too.
-        for var, value in SINGLE_THREAD_ENV.items():
-            os.environ.setdefault(var, value)
+        # the worker limits its BLAS threads in its initializer (use_single_thread_blas)
         return concurrent.futures.ProcessPoolExecutor(
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),

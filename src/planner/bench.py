@@ -28,30 +28,23 @@ iteration ("cpu/it", ms), which compare runs on the shared machine more fairly.
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
 
-# numpy may already be imported (by planner/__init__) when this module loads: main() re-executes the
-# process once with single-threaded BLAS if the variables were not set before start-up.
-_BLAS_WAS_SINGLE = os.environ.get("OPENBLAS_NUM_THREADS") == "1"
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
-from planner.paper_tables import paper_tables_json  # noqa: E402
-from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams  # noqa: E402
-from planner.types import PlanStatus  # noqa: E402
+from planner.blas import use_single_thread_blas
+from planner.mpcmhe import MpcMhe, MpcMheProblem
+from planner.paper_tables import paper_tables_json
+from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams
+from planner.types import PlanStatus
 
 __all__ = ["CASES", "main", "parse_seeds", "run_case", "run_steps", "summarize"]
 
@@ -269,10 +262,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
                          "simulation and restarts) and pool the statistics; prints the per-seed conv%% range")
     args = ap.parse_args(argv)
-    if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
-        os.environ["PLANNER_BENCH_REEXEC"] = "1"
-        os.execv(sys.executable, [sys.executable, "-m", "planner.bench",
-                                  *(argv if argv is not None else sys.argv[1:])])
+    use_single_thread_blas()
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in names if c not in CASES]
     if unknown:

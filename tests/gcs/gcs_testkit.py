@@ -196,18 +196,14 @@ class FakePlanner:
 
 
 class EnvProbePlanner(FakePlanner):
-    """Reports, through ``iterations``, the OPENBLAS_NUM_THREADS its process was STARTED with (from
-    /proc/self/environ, which later os.environ changes do not touch: numpy reads it at import, before
-    any initializer could set it), -1 when unset."""
+    """Reports, through ``iterations``, the number of threads its process's BLAS library actually uses
+    (threadpoolctl reads it from the loaded library, whatever the environment says)."""
 
     def step(self, m: Measurement) -> PlanResult:
-        from pathlib import Path
+        from threadpoolctl import threadpool_info
 
-        start_env = dict(
-            item.split("=", 1) for item in Path("/proc/self/environ").read_text().split("\0") if "=" in item
-        )
-        value = start_env.get("OPENBLAS_NUM_THREADS")
-        return PlanResult(PlanStatus.WARMING_UP, None, iterations=-1 if value is None else int(value))
+        blas = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+        return PlanResult(PlanStatus.WARMING_UP, None, iterations=max(blas, default=-1))
 
 
 def env_probe_factory(spec: object) -> EnvProbePlanner:

@@ -1,4 +1,5 @@
-"""The planner worker process gets single-threaded BLAS before numpy is imported in it."""
+"""The planner worker process runs its BLAS single-threaded, even when the daemon is used as a library
+with none of the thread variables set (the default on this 2-core machine would be 2 threads)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import numpy as np
 import pytest
 from gcs_testkit import env_probe_factory
 
-from gcs.planning import SINGLE_THREAD_ENV, PlannerSpec, PlannerWorker
+from gcs.planning import PlannerSpec, PlannerWorker
 from planner import Measurement, SolverOptions, TrackingParams
+from planner.blas import SINGLE_THREAD_ENV
 
 
 async def test_process_worker_runs_with_single_threaded_blas(monkeypatch: pytest.MonkeyPatch) -> None:
