@@ -1,4 +1,5 @@
-"""Command line: ``gcs run [--config FILE] [--<section>-<option> VALUE ...]`` and ``gcs config``.
+"""Command line: ``gcs run [--config FILE] [--<section>-<option> VALUE ...]``, ``gcs config`` and
+``gcs view RUN_LOG`` (the operator's view of a recorded run, docs/WEB.md).
 
 Every configuration option is a flag named after its section and option (``--planner-kind standoff``,
 ``--link-listen 127.0.0.1:14550,127.0.0.1:14551``, ``--mqtt-enabled true``); a few common ones also
@@ -21,7 +22,7 @@ from gcs.config import SECTIONS, GcsConfig, coerce, field_types, load_config
 from gcs.errors import ConfigError, GcsError
 from gcs.recorder import JsonLogFormatter
 
-__all__ = ["build_parser", "config_from_args", "main"]
+__all__ = ["build_parser", "config_from_args", "main", "parse_web_address"]
 
 _ALIASES = {
     "planner-kind": ["--planner"],
@@ -46,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, help_text in (("run", "run the daemon"), ("config", "print the effective configuration")):
         p = sub.add_parser(name, help=help_text)
         p.add_argument("--config", help="TOML configuration file")
+        p.add_argument("--web", metavar="HOST:PORT", default=None,
+                       help="serve the operator's live view here (sets [web] enabled, bind and port)")
         defaults = GcsConfig()
         for section, section_type in SECTIONS.items():
             group = p.add_argument_group(f"[{section}]")
@@ -60,7 +63,20 @@ def build_parser() -> argparse.ArgumentParser:
                     default=None,
                     help=f"(default: {default!r})",
                 )
+    view = sub.add_parser("view", help="serve the operator's view of a recorded run log")
+    view.add_argument("run_log", metavar="RUN_LOG", help="the daemon's run log (JSON Lines)")
+    view.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
+                      help="where to serve it (default: %(default)s)")
     return parser
+
+
+def parse_web_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:8080`` for IPv6) as (host, port); ConfigError when malformed."""
+    host, sep, port = text.rpartition(":")
+    host = host.strip("[]")
+    if not (sep and host and port.isdigit() and 0 <= int(port) <= 65535):
+        raise ConfigError(f"--web: {text!r} is not HOST:PORT")
+    return host, int(port)
 
 
 def config_from_args(args: argparse.Namespace) -> GcsConfig:
@@ -71,6 +87,9 @@ def config_from_args(args: argparse.Namespace) -> GcsConfig:
             value = getattr(args, f"{section}.{option}", None)
             if value is not None:
                 overrides.setdefault(section, {})[option] = coerce(value, kind, f"--{section}-{option}")
+    if getattr(args, "web", None):
+        host, port = parse_web_address(args.web)
+        overrides.setdefault("web", {}).update({"enabled": True, "bind": host, "port": port})
     return load_config(args.config, overrides)
 
 
@@ -85,8 +104,30 @@ def _setup_logging(level: str, as_json: bool) -> None:
     root.setLevel(level)
 
 
+def _view(args: argparse.Namespace) -> int:
+    from gcs.web.replay import read_replay, serve_replay
+
+    try:
+        host, port = parse_web_address(args.web)
+        doc = read_replay(args.run_log)
+    except ConfigError as exc:
+        print(f"gcs: {exc}", file=sys.stderr)
+        return 2
+    _setup_logging("WARNING", False)
+    try:
+        asyncio.run(serve_replay(doc, os.path.basename(args.run_log), host, port))
+    except KeyboardInterrupt:
+        return 0
+    except OSError as exc:
+        print(f"gcs: cannot serve the view: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "view":
+        return _view(args)
     try:
         config = config_from_args(args)
     except ConfigError as exc:

@@ -1,7 +1,7 @@
 """Frozen, validated configuration of the daemon.
 
 One TOML file with one table per section (``[link]``, ``[engagement]``, ``[planner]``, ``[safety]``,
-``[setpoints]``, ``[mqtt]``, ``[recorder]``, ``[origin]``); every option is also a CLI flag
+``[setpoints]``, ``[mqtt]``, ``[recorder]``, ``[origin]``, ``[web]``); every option is also a CLI flag
 ``--<section>-<option>`` (underscores as dashes), see :mod:`gcs.cli`. The defaults fly the bundled
 emulator on loopback with no file at all. Parsing happens only at the entry points; everything else
 receives a :class:`GcsConfig`.
@@ -33,6 +33,7 @@ __all__ = [
     "RecorderConfig",
     "SafetyConfig",
     "SetpointConfig",
+    "WebConfig",
     "load_config",
 ]
 
@@ -389,6 +390,38 @@ class OriginConfig:
         return math.isfinite(self.lat_deg)
 
 
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass(frozen=True, slots=True)
+class WebConfig:
+    """The operator's live view in a browser (:mod:`gcs.web`, docs/WEB.md), off by default.
+
+    Attributes:
+        enabled: serve the view from the daemon (``gcs run --web HOST:PORT`` sets all three).
+        bind, port: HTTP address (port 0: ephemeral). Only loopback unless a token is configured:
+            the page can engage and disengage the aircraft.
+        token: the secret an engage/disengage request must carry (empty: a random one, printed on
+            stderr at start).
+        aircraft_rate_hz: aircraft positions are pushed at the telemetry rate, throttled to this [Hz].
+    """
+
+    enabled: bool = False
+    bind: str = "127.0.0.1"
+    port: int = 8080
+    token: str = ""
+    aircraft_rate_hz: float = 5.0
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.port <= 65535, "web.port must be in 0..65535")
+        _check(bool(self.bind), "web.bind must not be empty")
+        _check(
+            self.bind in _LOOPBACK_HOSTS or len(self.token) >= 16,
+            "web.bind off loopback needs a configured web.token of at least 16 characters",
+        )
+        _check(0.2 <= self.aircraft_rate_hz <= 50.0, "web.aircraft_rate_hz must be in [0.2, 50]")
+
+
 @dataclass(frozen=True, slots=True)
 class GcsConfig:
     """The whole daemon configuration."""
@@ -401,6 +434,7 @@ class GcsConfig:
     mqtt: MqttConfig = field(default_factory=MqttConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     origin: OriginConfig = field(default_factory=OriginConfig)
+    web: WebConfig = field(default_factory=WebConfig)
 
     def __post_init__(self) -> None:
         n = len(self.engagement.sysids)
@@ -442,6 +476,7 @@ SECTIONS: dict[str, type[Any]] = {
     "mqtt": MqttConfig,
     "recorder": RecorderConfig,
     "origin": OriginConfig,
+    "web": WebConfig,
 }
 
 

@@ -22,7 +22,7 @@ import logging
 import signal
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
@@ -30,6 +30,7 @@ from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
+from gcs.payloads import tick_payloads
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
 from gcs.safety import Authority, safe_roll_command
@@ -46,6 +47,9 @@ from mavlink_io import (
     parse_address,
 )
 from planner import PlanResult, PlanStatus, TrackingParams
+
+if TYPE_CHECKING:
+    from gcs.web.live import LiveView
 
 __all__ = ["Daemon", "EndpointOpener"]
 
@@ -94,6 +98,7 @@ class Daemon:
         self.tlog: TlogWriter | None = None
         self.run_log: RunLog | None = None
         self.mqtt: MqttBridge | None = None
+        self.web: LiveView | None = None
         self._tg: asyncio.TaskGroup | None = None
         self._stop = asyncio.Event()
         # ticks wait in order with a snapshot of the vehicle states at their instant, so a slow solve
@@ -153,6 +158,7 @@ class Daemon:
             "transports": [dataclasses.asdict(t.stats) for t in link.endpoints] if link else [],
             "vehicle_rejected": {s: v.rejected for s, v in self.vehicles.items()},
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
+            "web": dataclasses.asdict(self.web.hub.stats) if self.web else {},
             "ticks_dropped": self.ticks_dropped,
             "setpoints_sent": self.setpoints_sent,
             "clock": {
@@ -208,6 +214,15 @@ class Daemon:
         )
         if cfg.mqtt.enabled:
             self.mqtt = MqttBridge(cfg.mqtt, self._on_mqtt_detection, self.operator_command)
+        if cfg.web.enabled:
+            from gcs.web.live import LiveView  # aiohttp is imported only when the view is on
+
+            self.web = LiveView(self, cfg.web)
+            try:
+                await self.web.start()
+            except BaseException:
+                self._shutdown_io()
+                raise
         loop = asyncio.get_running_loop()
         if install_signal_handlers:
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -226,6 +241,8 @@ class Daemon:
                 tg.create_task(self._tracker(), name="tracker")
                 if self.mqtt is not None:
                     tg.create_task(self.mqtt.run(), name="mqtt")
+                if self.web is not None:
+                    tg.create_task(self.web.run(), name="web")
                 tg.create_task(self._stop_watch(), name="stop-watch")
                 tg.create_task(self._prebuild(), name="planner-prebuild")
                 self.ready.set()
@@ -237,6 +254,8 @@ class Daemon:
                 self._clock_timer.cancel()
                 self._clock_timer = None
             self._shutdown_io()
+            if self.web is not None:
+                await self.web.close()
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.remove_signal_handler(sig)
@@ -619,41 +638,8 @@ class Daemon:
         for q in self._tick_listeners:
             q.put_nowait(record)
         if self.mqtt is not None:
-            base = {"k": record["k"], "t_s": record["t_s"]}
-            self.mqtt.publish(
-                "state",
-                {
-                    **base,
-                    "aircraft": [
-                        {"sysid": s, "east_m": x[0], "north_m": x[1], "psi_rad": x[2], "phi_rad": x[3]}
-                        for s, x in zip(record["sysids"], record["uav_states"], strict=True)
-                    ],
-                    "target_estimate_en_m": record["target_estimate_en_m"],
-                    "fused_target_en_m": record["fused_target_en_m"],
-                    "fused_cov_en_m2": record["fused_cov_en_m2"],
-                },
-            )
-            self.mqtt.publish(
-                "plan",
-                {
-                    **base,
-                    "status": record["status"],
-                    "sysids": record["sysids"],
-                    "roll_cmd_mav_rad": record["roll_cmd_mav_rad"],
-                    "worst_case_accel_en_mps2": record["worst_case_accel_en_mps2"],
-                },
-            )
-            self.mqtt.publish("wind", {**base, "wind_estimate_en_mps": record["wind_estimate_en_mps"]})
-            self.mqtt.publish(
-                "metrics",
-                {
-                    **base,
-                    "solve_time_s": record["solve_time_s"],
-                    "latency_s": record["latency_s"],
-                    "iterations": record["iterations"],
-                    "attempts": record["attempts"],
-                },
-            )
+            for topic, payload in tick_payloads(record).items():
+                self.mqtt.publish(topic, payload)
 
     # -- outbound --------------------------------------------------------------------------------
     def _may_command(self, sysid: int) -> bool:

@@ -645,6 +645,8 @@ class TrackerCore:
             "target_estimate_en_m": None if est is None or len(est) < 4 * n + 2 else est[4 * n : 4 * n + 2],
             "wind_estimate_en_mps": None if result is None else result.wind_estimate_mps,
             "worst_case_accel_en_mps2": None if result is None else result.worst_case_target_accel_mps2,
+            # x_{k:k+K|k}: the planned aircraft paths and the target's path under the worst case d*
+            "predicted_states": None if result is None else result.predicted_states,
             "roll_cmd_paper_rad": None
             if roll_mav is None
             else [frames.paper_roll_from_mav(r) for r in roll_mav],
