@@ -21,19 +21,13 @@ __all__ = ["TOPICS", "tick_payloads"]
 TOPICS = ("state", "plan", "wind", "metrics")
 
 
-def _rows(value: Any) -> list[list[float]] | None:
-    """A 2-D array or nested list as lists of floats (None stays None)."""
-    if value is None:
-        return None
-    out = jsonable(value)
-    return out if isinstance(out, list) else None
-
-
-def _paths(predicted: list[list[float]] | None, n: int) -> tuple[list[Any] | None, list[Any] | None]:
+def _paths(predicted: Any, n: int) -> tuple[list[Any] | None, list[Any] | None]:
     """Per aircraft its planned path [[e, n], ...] over the horizon, and the worst-case target path,
     from the predicted states x_{k:k+K|k} (rows [uav_1 .. uav_N (e, n, psi, phi), target (e, n, ve,
     vn)])."""
-    if not predicted or any(row is None or len(row) < 4 * n + 2 for row in predicted):
+    if not isinstance(predicted, list) or not predicted:
+        return None, None
+    if any(not isinstance(row, list) or len(row) < 4 * n + 2 for row in predicted):
         return None, None
     aircraft = [[[row[4 * j], row[4 * j + 1]] for row in predicted] for j in range(n)]
     target = [[row[4 * n], row[4 * n + 1]] for row in predicted]
@@ -49,19 +43,20 @@ def tick_payloads(record: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     positions over the horizon K) and ``plan.worst_case_target_path_en_m`` (the target's predicted path
     under the worst-case input d*), both null when the planner gives no prediction.
     """
-    sysids: Sequence[int] = record.get("sysids") or []
+    rec = cast(dict[str, Any], jsonable(dict(record)))  # one pass: numpy arrays -> lists, NaN -> None
+    sysids: Sequence[int] = rec.get("sysids") or []
     n = len(sysids)
-    commanded = set(record.get("commanded_sysids") or [])
-    estimate = jsonable(record.get("state_estimate"))
+    commanded = set(rec.get("commanded_sysids") or [])
+    estimate = rec.get("state_estimate")
     velocity = (
         estimate[4 * n + 2 : 4 * n + 4] if isinstance(estimate, list) and len(estimate) >= 4 * n + 4 else None
     )
-    planned, worst = _paths(_rows(record.get("predicted_states")), n)
-    base = {"k": record["k"], "t_s": record["t_s"]}
-    payloads = {
+    planned, worst = _paths(rec.get("predicted_states"), n)
+    base = {"k": rec["k"], "t_s": rec["t_s"]}
+    return {
         "state": {
             **base,
-            "phase": record.get("phase"),
+            "phase": rec.get("phase"),
             "aircraft": [
                 {
                     "sysid": s,
@@ -71,33 +66,32 @@ def tick_payloads(record: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
                     "phi_rad": x[3],
                     "commanded": s in commanded,
                 }
-                for s, x in zip(sysids, record.get("uav_states") or [], strict=True)
+                for s, x in zip(sysids, rec.get("uav_states") or [], strict=True)
             ],
-            "target_estimate_en_m": record.get("target_estimate_en_m"),
+            "target_estimate_en_m": rec.get("target_estimate_en_m"),
             "target_velocity_en_mps": velocity,
-            "fused_target_en_m": record.get("fused_target_en_m"),
-            "fused_cov_en_m2": record.get("fused_cov_en_m2"),
+            "fused_target_en_m": rec.get("fused_target_en_m"),
+            "fused_cov_en_m2": rec.get("fused_cov_en_m2"),
             "detections": [
                 {k: d.get(k) for k in ("sysid", "east_m", "north_m", "cov_en_m2", "age_s", "source")}
-                for d in record.get("detections") or []
+                for d in rec.get("detections") or []
             ],
         },
         "plan": {
             **base,
-            "status": record.get("status"),
+            "status": rec.get("status"),
             "sysids": list(sysids),
-            "roll_cmd_mav_rad": record.get("roll_cmd_mav_rad"),
-            "worst_case_accel_en_mps2": record.get("worst_case_accel_en_mps2"),
+            "roll_cmd_mav_rad": rec.get("roll_cmd_mav_rad"),
+            "worst_case_accel_en_mps2": rec.get("worst_case_accel_en_mps2"),
             "planned_paths_en_m": planned,
             "worst_case_target_path_en_m": worst,
         },
-        "wind": {**base, "wind_estimate_en_mps": record.get("wind_estimate_en_mps")},
+        "wind": {**base, "wind_estimate_en_mps": rec.get("wind_estimate_en_mps")},
         "metrics": {
             **base,
-            "solve_time_s": record.get("solve_time_s"),
-            "latency_s": record.get("latency_s"),
-            "iterations": record.get("iterations"),
-            "attempts": record.get("attempts"),
+            "solve_time_s": rec.get("solve_time_s"),
+            "latency_s": rec.get("latency_s"),
+            "iterations": rec.get("iterations"),
+            "attempts": rec.get("attempts"),
         },
     }
-    return cast(dict[str, dict[str, Any]], jsonable(payloads))

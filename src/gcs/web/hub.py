@@ -100,6 +100,14 @@ class _Client:
                 stats.sent += 1
 
 
+def _encode(message: dict[str, Any]) -> str:
+    """Compact JSON; numpy values and non-finite floats (as null) go the slow way, through jsonable."""
+    try:
+        return json.dumps(message, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError):
+        return json.dumps(jsonable(message), allow_nan=False, separators=(",", ":"))
+
+
 def _static_files() -> dict[str, bytes]:
     root = resources.files("gcs.web").joinpath("static")
     return {name: root.joinpath(name).read_bytes() for name in _STATIC}
@@ -149,7 +157,7 @@ class ViewHub:
     def publish(self, kind: str, payload: dict[str, Any]) -> None:
         """Send ``{"type": kind, **payload}`` to every browser; ``aircraft`` is latest-wins."""
         t0 = time.thread_time()
-        text = json.dumps(jsonable({"type": kind, **payload}), allow_nan=False, separators=(",", ":"))
+        text = _encode({"type": kind, **payload})
         latest = kind == "aircraft"
         if kind == "tick":
             self._last_tick = text
@@ -173,9 +181,9 @@ class ViewHub:
         app.router.add_get("/api/replay", self._replay_doc)
         app.router.add_get("/ws", self._websocket)
         app.router.add_post("/api/command", self._command)
-        runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0)
         await runner.setup()
-        site = web.TCPSite(runner, host, port, shutdown_timeout=1.0)
+        site = web.TCPSite(runner, host, port)
         try:
             await site.start()
         except BaseException:
@@ -234,7 +242,7 @@ class ViewHub:
         ws = web.WebSocketResponse(heartbeat=10.0, compress=False, max_msg_size=4096)
         await ws.prepare(request)
         client = _Client(ws, self._queue_size)
-        hello = json.dumps(jsonable({"type": "hello", **self.hello}), allow_nan=False)
+        hello = _encode({"type": "hello", **self.hello})
         client.queue.append(hello)
         client.queue.extend(self._events)
         if self._last_tick is not None:

@@ -324,7 +324,10 @@ function drawTick() {
     const path = paths[j];
     if (!path) return;
     let el = dom.plans.get(sysid);
-    if (!el) { el = svg("polyline", { class: "plan", id: `plan-${sysid}` }, $("plans")); dom.plans.set(sysid, el); }
+    if (!el) {
+      el = svg("polyline", { class: "plan", id: `plan-${sysid}`, stroke: aircraftEntry(sysid).color }, $("plans"));
+      dom.plans.set(sysid, el);
+    }
     setAttrs(el, { points: points(path.map((q) => pt(q[0], q[1]))), visibility: "visible" });
     shown.add(sysid);
   });
@@ -516,7 +519,7 @@ function connect() {
       S.session = msg.session; S.hello = msg;
       clearEvents();  // the hello is followed by the server's backlog of events
       document.body.dataset.session = msg.session;
-      setConn("live", "live");
+      setConn("live", "connected");
     } else if (msg.type === "aircraft") onAircraft(msg);
     else if (msg.type === "tick") onTick(msg, false);
     else if (msg.type === "event") addEvent(msg);
