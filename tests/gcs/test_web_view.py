@@ -23,6 +23,7 @@ import aiohttp
 import numpy as np
 import pytest
 import pytest_asyncio
+from emulator_kit import Rig
 from test_daemon_memory import Harness
 from web_kit import (
     assert_geometry_matches,
@@ -469,3 +470,44 @@ async def test_gcs_view_serves_a_run_log_until_interrupted(tmp_path: Path) -> No
     check = await asyncio.create_subprocess_exec(sys.executable, "-m", "gcs.cli", "view", str(bad), env=env,
                                                  stderr=subprocess.DEVNULL)
     assert await asyncio.wait_for(check.wait(), 30) == 2
+
+
+@needs_browser
+@pytest.mark.slow
+async def test_the_view_of_the_real_emulator_and_daemon(page: Any, tmp_path: Path) -> None:
+    # On a loaded machine the in-process emulator's catch-up bursts can overflow the daemon's receive
+    # buffer, and with it the acknowledgements of stream and HOME_POSITION requests: the origin is
+    # configured (the emulator's, INTERFACES.md s.1) and the emulator's default streams are used.
+    overrides = {
+        **web_config(),
+        "origin": {"lat_deg": 35.7185, "lon_deg": -120.7623, "alt_m": 250.0},
+        "link": {"command_timeout_s": 1.0, "request_streams": False},
+    }
+    rig = Rig(tmp_path, duration_s=45.0, daemon_overrides=overrides, real_time_factor=6.0)
+    checked: dict[str, Any] = {}
+
+    async def look(rig: Rig) -> None:
+        # the scenario starts once the daemon is ready, so its view is serving
+        assert rig.daemon is not None
+        assert rig.daemon.web is not None
+        await page.goto(rig.daemon.web.hub.url)
+        await wait_connected(page)
+        await rig.wait_vehicle_time(35.0)
+        await page.wait_for_function(
+            "() => document.querySelectorAll('g.aircraft[visibility=visible]').length === 2"
+            " && document.getElementById('fused-ellipse').getAttribute('visibility') === 'visible'",
+            timeout=10_000,
+        )
+        geom = await dom_geometry(page)
+        record = next(r for r in rig.daemon.tick_records if r["k"] == geom["tick"])
+        assert_geometry_matches(geom, record)
+        checked["k"] = geom["tick"]
+        checked["rows"] = await page.evaluate(
+            "() => [...document.querySelectorAll('#aircraft-table tbody tr')].map((tr) => tr.innerText)"
+        )
+
+    result = await rig.run(look)
+    assert checked["k"] >= 25
+    assert len(checked["rows"]) == 2
+    assert all("GUIDED" in row and "up" in row for row in checked["rows"]), checked["rows"]
+    assert result.daemon.stats()["web"]["connections"] == 1

@@ -164,7 +164,8 @@ async def dom_geometry(page: Any) -> dict[str, Any]:
             angle: Number(/rotate\\(([-0-9.e]+)/.exec(el.getAttribute("transform"))[1]) } : null;
         const poly = (el) => el && el.getAttribute("visibility") !== "hidden" && el.getAttribute("points")
             ? el.getAttribute("points").trim().split(/\\s+/).map((p) => p.split(",").map(Number)) : null;
-        const out = {tick: window.gcsView.model.tick ? window.gcsView.model.tick.k : null,
+        const shown = document.getElementById("map").dataset.tick;
+        const out = {tick: shown ? Number(shown) : null,
                      aircraft: {}, detections: {}, plans: {}};
         for (const g of document.querySelectorAll("g.aircraft")) {
             if (g.getAttribute("visibility") !== "visible") continue;

@@ -343,6 +343,7 @@ function drawTick() {
   $("solver-iterations").textContent = finite(m.iterations) ? `${m.iterations} (${m.attempts ?? "—"} attempt${m.attempts === 1 ? "" : "s"})` : "—";
   $("solver-latency").textContent = finite(m.latency_s) ? `${(m.latency_s * 1000).toFixed(1)} ms` : "—";
   $("tick-k").textContent = t ? String(t.k) : "—";
+  $("map").dataset.tick = t ? String(t.k) : "";  // the tick the drawing shows (tests and tools)
   $("target-text").textContent = est ? `E ${est[0].toFixed(1)}  N ${est[1].toFixed(1)} m` : "—";
   $("target-speed").textContent = vel ? `${Math.hypot(vel[0], vel[1]).toFixed(1)} m/s` : "—";
   const fe = ellipseOf(st.fused_cov_en_m2);
