@@ -8,11 +8,16 @@
     GLOBAL_POSITION_INT stream at 50 Hz each (SET_MESSAGE_INTERVAL from the daemon), emulator in real
     time; CPU seconds of the daemon process (and, separately, of its planner worker) from
     /proc/<pid>/stat over the wall time (target < 25 % of one core).
+(c) the operator's view (gcs.web): the daemon process flying 3 aircraft at 10 Hz telemetry, run once
+    without the view and once with ``--web`` and one headless chromium page connected (Playwright,
+    Debian's /usr/bin/chromium); the difference of the daemon's CPU is the view's cost (target < 2 % of
+    a core), beside the hub's own count of the CPU time it spent encoding and queueing messages.
 
 Usage::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_gcs.py [--planner standoff|minmax] [--seconds 60]
         [--cpu-seconds 30] [--worker process|thread] [--skip-latency] [--skip-cpu]
+        [--view-seconds 30] [--skip-view]
 
 The machine is shared: the load average and the core count are printed with the figures.
 """
@@ -234,6 +239,95 @@ def cpu(planner: str, seconds: float) -> None:
     )
 
 
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def view_run(seconds: float, web: bool) -> dict[str, float]:
+    """CPU of a daemon flying 3 aircraft at 10 Hz telemetry, with or without the view and a browser."""
+    port = free_udp_port()
+    http = free_tcp_port()
+    token = "bench-token-0123456789"
+    with tempfile.TemporaryDirectory() as tmp:
+        run_log = Path(tmp) / "run.jsonl"
+        gcs_cmd = [
+            sys.executable, "-m", "gcs.cli", "run", "--link-listen", f"127.0.0.1:{port}", "--sysids", "1,2,3",
+            "--link-telemetry-rate-hz", "10", "--planner", "standoff", "--planner-altitudes-m", "40,45,50",
+            "--run-log", str(run_log), "--log-level", "WARNING",
+        ]
+        if web:
+            gcs_cmd += ["--web", f"127.0.0.1:{http}", "--web-token", token]
+        daemon = subprocess.Popen(gcs_cmd, stderr=subprocess.DEVNULL)
+        out: dict[str, float] = {}
+        try:
+            time.sleep(3.0)
+            emu = subprocess.Popen(emulator_command(port, 3, seconds + 60.0, False, None))
+            try:
+                from contextlib import ExitStack
+
+                with ExitStack() as stack:
+                    page = None
+                    if web:
+                        from playwright.sync_api import sync_playwright
+
+                        pw = stack.enter_context(sync_playwright())
+                        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_FLAGS)
+                        stack.callback(browser.close)
+                        page = browser.new_page(viewport={"width": 1280, "height": 800})
+                        page.goto(f"http://127.0.0.1:{http}/#token={token}")
+                    time.sleep(10.0)  # streams requested, engaged
+                    if page is not None:
+                        out["messages_before"] = float(page.evaluate("window.gcsView.snapshot().messages"))
+                    wall0 = time.monotonic()
+                    c0 = cpu_seconds(daemon.pid)
+                    time.sleep(seconds)
+                    c1 = cpu_seconds(daemon.pid)
+                    out["wall_s"] = time.monotonic() - wall0
+                    out["cpu_percent"] = 100.0 * (c1 - c0) / out["wall_s"]
+                    if page is not None:
+                        out["messages"] = float(page.evaluate("window.gcsView.snapshot().messages"))
+                        out["messages"] -= out.pop("messages_before")
+            finally:
+                emu.send_signal(signal.SIGINT)
+                emu.wait(10)
+        finally:
+            daemon.send_signal(signal.SIGINT)
+            daemon.wait(20)
+        records = [json.loads(line) for line in run_log.read_text().splitlines()]
+    stats = next(r for r in records if r.get("what") == "daemon stopped")["stats"]
+    ticks = [r for r in records if r["kind"] == "tick"]
+    out["ticks"] = float(len(ticks))
+    out["commanded"] = float(sum(1 for t in ticks if t["commanded_sysids"] == [1, 2, 3]))
+    if web:
+        out["publish_cpu_s"] = float(stats["web"]["publish_cpu_s"])
+        out["published"] = float(stats["web"]["published"])
+        out["sent"] = float(stats["web"]["sent"])
+        out["dropped"] = float(stats["web"]["dropped"])
+    return out
+
+
+def view_cpu(seconds: float) -> None:
+    base = view_run(seconds, web=False)
+    view = view_run(seconds, web=True)
+    print("(c) the operator's view, 3 aircraft, 10 Hz ATTITUDE + GLOBAL_POSITION_INT each, standoff planner:")
+    print(f"    daemon without the view: {base['cpu_percent']:.2f} % of one core over {base['wall_s']:.0f} s "
+          f"({base['commanded']:.0f}/{base['ticks']:.0f} ticks commanded)")
+    print(f"    daemon with the view and one browser: {view['cpu_percent']:.2f} % of one core over "
+          f"{view['wall_s']:.0f} s ({view['commanded']:.0f}/{view['ticks']:.0f} ticks commanded)")
+    print(f"    difference (the view's cost): {view['cpu_percent'] - base['cpu_percent']:+.2f} % of one core")
+    whole = view["publish_cpu_s"] / max(view["wall_s"], 1.0)
+    print(f"    hub's own encode+queue CPU, whole run: {view['publish_cpu_s'] * 1e3:.0f} ms for "
+          f"{view['published']:.0f} messages ({view['sent']:.0f} sent, {view['dropped']:.0f} dropped)"
+          f"; the browser got {view['messages'] / view['wall_s']:.1f} messages/s in the window"
+          f" (~{100 * whole:.2f} % of a core if spread over the window alone)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--planner", default="standoff", choices=["standoff", "minmax"])
@@ -242,12 +336,16 @@ def main() -> None:
     ap.add_argument("--cpu-seconds", type=float, default=30.0, help="wall seconds of the CPU measurement")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-cpu", action="store_true")
+    ap.add_argument("--view-seconds", type=float, default=30.0, help="wall seconds of each view measurement")
+    ap.add_argument("--skip-view", action="store_true")
     args = ap.parse_args()
     print(f"machine: {machine()}")
     if not args.skip_latency:
         asyncio.run(latency(args.planner, args.worker, args.seconds))
     if not args.skip_cpu:
         cpu(args.planner, args.cpu_seconds)
+    if not args.skip_view:
+        view_cpu(args.view_seconds)
     print(f"machine after: {machine()}")
 
 

@@ -1,8 +1,9 @@
 """``experiments``: reproduce the paper's section 0.4, run the demo, or analyse existing logs.
 
     experiments reproduce [--cases all] [--seeds 1] [--planner minmax|standoff|both] [--out DIR] ...
-    experiments demo [--out DIR]
+    experiments demo [--out DIR] [--web HOST:PORT]
     experiments analyse --truth-log T --run-log R [--figures DIR]
+    experiments view RUN_DIR [--web HOST:PORT] [--no-truth]
 
 Options are parsed here only; the rest of the package receives frozen objects.
 """
@@ -10,8 +11,10 @@ Options are parsed here only; the rest of the package receives frozen objects.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import secrets
 import signal
 import sys
 from collections.abc import Sequence
@@ -111,6 +114,13 @@ def _parser() -> argparse.ArgumentParser:
     _common(demo, "demo-output")
     demo.add_argument("--planner", choices=("minmax", "standoff"), default="minmax")
     demo.add_argument("--seed", type=int, default=1)
+    demo.add_argument("--web", metavar="HOST:PORT", default=None,
+                      help="serve the operator's live view of the demo's daemon here (docs/WEB.md)")
+    view = sub.add_parser("view", help="the operator's view of a run folder, with the emulator's truth")
+    view.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder (run.jsonl, truth.jsonl)")
+    view.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
+                      help="where to serve it (default: %(default)s)")
+    view.add_argument("--no-truth", action="store_true", help="leave the truth out")
     ana = sub.add_parser("analyse", help="metrics (and figures) from an existing truth log and run log")
     ana.add_argument("--truth-log", type=Path, required=True)
     ana.add_argument("--run-log", type=Path, required=True)
@@ -191,8 +201,25 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _web_address(text: str) -> tuple[str, int]:
+    from gcs.cli import parse_web_address
+    from gcs.errors import ConfigError
+
+    try:
+        return parse_web_address(text)
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
 def _demo(args: argparse.Namespace) -> int:
     options = _options(args, (args.seed,), 1, args.planner)
+    if args.web:
+        host, port = _web_address(args.web)
+        token = secrets.token_urlsafe(18)
+        web_args = ("--web", f"{host}:{port}", "--web-token", token)
+        options = dataclasses.replace(options, daemon_extra_args=(*options.daemon_extra_args, *web_args))
+        print(f"demo: the live view is at http://{host}:{port}/#token={token} while the demo runs",
+              file=sys.stderr)
     plans = plan_runs([DEMO_CASE], (args.seed,), (args.planner,))
     print(f"demo: 2 aircraft ({options.airframe}), the case of the paper's Figures 1-3: {DEMO_CASE.title}; "
           f"{options.warmup_s:g} s warm-up + {options.steady_s:g} s, lockstep over loopback UDP",
@@ -227,6 +254,17 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from experiments.view import view_run_folder
+    from gcs.errors import ConfigError
+
+    host, port = _web_address(args.web)
+    try:
+        return view_run_folder(args.run_dir, host, port, with_truth=not args.no_truth)
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
 def _terminate(signum: int, frame: object) -> None:
     # SIGTERM ends a run like Ctrl-C: the cancellation stops every child process on its way out
     raise KeyboardInterrupt
@@ -240,6 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _reproduce(args)
         if args.command == "demo":
             return _demo(args)
+        if args.command == "view":
+            return _view(args)
         return _analyse(args)
     except ExperimentError as exc:
         print(f"experiments: error: {exc}", file=sys.stderr)
