@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Creates .venv with Python 3.11+ and installs the project (editable). "dev" adds test tools and,
-# as root with apt available, Debian's mosquitto broker for the MQTT tests. A C compiler is installed
+# as root with apt available, Debian's mosquitto broker for the MQTT tests and Debian's chromium for the
+# browser tests of the operator's view (Playwright drives /usr/bin/chromium; it never downloads a
+# browser of its own). A C compiler is installed
 # the same way when there is none: the planner compiles its solver functions with it (without one it
 # still works, on CasADi's interpreted functions, several times slower).
 set -euo pipefail
@@ -25,6 +27,10 @@ if [ "${1:-}" = "dev" ]; then
     if ! command -v mosquitto >/dev/null 2>&1 && can_apt; then
         apt_install mosquitto \
             || echo "note: mosquitto could not be installed; MQTT tests use the embedded amqtt broker"
+    fi
+    if [ ! -x /usr/bin/chromium ] && can_apt; then
+        apt_install chromium \
+            || echo "note: chromium could not be installed; the browser tests of the view are skipped"
     fi
 else
     python -m pip install --quiet -e .

@@ -6,13 +6,18 @@ Topics under ``<prefix>`` (default ``gcs``):
 - in  ``<prefix>/detections``: ``{"aircraft": sysid, "time_boot_ms": int, "lat": deg, "lon": deg,
   "alt": m AMSL[, "cov_en_m2": [[a, b], [b, c]]][, "v": 1]}`` (see :mod:`gcs.detections`).
 - in  ``<prefix>/command``: ``{"command": "engage" | "disengage"}``.
-- out ``<prefix>/state``: ``{"v", "k", "t_s", "aircraft": [{"sysid", "east_m", "north_m", "psi_rad",
-  "phi_rad"}], "target_estimate_en_m", "fused_target_en_m", "fused_cov_en_m2"}``.
+- out ``<prefix>/state``: ``{"v", "k", "t_s", "phase", "aircraft": [{"sysid", "east_m", "north_m",
+  "psi_rad", "phi_rad", "commanded"}], "target_estimate_en_m", "target_velocity_en_mps",
+  "fused_target_en_m", "fused_cov_en_m2", "detections": [{"sysid", "east_m", "north_m", "cov_en_m2",
+  "age_s", "source"}]}``.
 - out ``<prefix>/plan``: ``{"v", "k", "t_s", "status", "sysids", "roll_cmd_mav_rad",
-  "worst_case_accel_en_mps2"}``.
+  "worst_case_accel_en_mps2", "planned_paths_en_m", "worst_case_target_path_en_m"}``.
 - out ``<prefix>/wind``: ``{"v", "k", "t_s", "wind_estimate_en_mps"}``.
 - out ``<prefix>/metrics``: ``{"v", "k", "t_s", "solve_time_s", "latency_s", "iterations", "attempts"}``.
 - out ``<prefix>/status`` (retained; ``offline`` as last will): ``{"v", "status", "phase", "authority"}``.
+
+The per-tick payloads (state, plan, wind, metrics) are built by :func:`gcs.payloads.tick_payloads`,
+which the operator's web view shares; fields added since v1 are additive.
 
 The connection is retried forever every ``reconnect_s``; outbound messages wait in a bounded queue that
 drops the oldest, so a dead broker never slows the daemon. Bad payloads are counted and ignored.
