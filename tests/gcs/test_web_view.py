@@ -172,6 +172,20 @@ async def test_a_replay_cannot_command(tmp_path: Path) -> None:
         await replay.close()
 
 
+async def test_a_new_browser_gets_the_hello_the_event_backlog_and_the_latest_tick(hub: ViewHub) -> None:
+    for i in range(150):
+        hub.publish("event", {"t_s": float(i), "level": "info", "what": f"event {i}"})
+    for k in range(3):
+        hub.publish("tick", tick_message(synthetic_record(k)))
+    async with aiohttp.ClientSession() as http, http.ws_connect(hub.url + "ws") as ws:
+        received = [json.loads((await ws.receive()).data) for _ in range(102)]
+    assert received[0]["type"] == "hello"
+    assert received[0]["session"] == hub.hello["session"]
+    assert [m["what"] for m in received[1:101]] == [f"event {i}" for i in range(50, 150)]
+    assert received[101]["type"] == "tick"
+    assert received[101]["k"] == 2
+
+
 async def stalled_websocket(port: int) -> socket.socket:
     """A WebSocket client that completes the handshake and then never reads (a frozen browser tab)."""
     sock = socket.socket()
@@ -405,7 +419,7 @@ async def test_replay_plays_the_run_log_and_draws_its_numbers_and_the_truth(
     records = write_run_log(log_path, 40)
     truth = [
         {"t_s": r["t_s"], "target_en_m": [5.0 * r["t_s"] - 1.0, 21.0], "target_velocity_en_mps": [5.0, 0.0],
-         "wind_en_mps": [1.8, -1.2], "aircraft": []}
+         "wind_en_mps": [1.8, -1.2], "aircraft": [{"sysid": 1, "east_m": 10.0, "north_m": r["t_s"]}]}
         for r in records
     ]
     replay = await open_replay(read_replay(log_path, truth), "run.jsonl", "127.0.0.1", 0)
@@ -422,6 +436,11 @@ async def test_replay_plays_the_run_log_and_draws_its_numbers_and_the_truth(
         assert_geometry_matches(geom, target)
         assert geom["truth_target"] == pytest.approx([5.0 * target["t_s"] - 1.0, 21.0])
         assert geom["truth_wind"] == {"east": 1.8, "north": -1.2}
+        true_ac = await page.evaluate(
+            "() => { const c = document.getElementById('truth-ac-1');"
+            " return [+c.getAttribute('cx'), +c.getAttribute('cy')]; }"
+        )
+        assert true_ac == pytest.approx([10.0, target["t_s"]])
         assert len(geom["aircraft"]) == 2
         # back in time rebuilds the picture; the event of t = 105 s is shown only from then on
         await page.evaluate("() => window.gcsView.seek(102)")
@@ -431,9 +450,16 @@ async def test_replay_plays_the_run_log_and_draws_its_numbers_and_the_truth(
         await page.wait_for_function(
             f"() => window.gcsView.model.tick.k >= 20 && ({event_shown('link lost')})()", timeout=10_000
         )
-        playing = await page.evaluate("window.gcsView.player.playing")
-        await page.click("#play")  # pause (or, had it reached the end, play again)
-        assert await page.evaluate("window.gcsView.player.playing") is (not playing)
+        await page.select_option("#speed", "1")  # 1x: the 20 s left cannot run out during the check
+        await page.evaluate("() => window.gcsView.seek(120)")
+        if not await page.evaluate("window.gcsView.player.playing"):  # 30x may have reached the end
+            await page.click("#play")
+        assert await page.evaluate("window.gcsView.player.playing") is True
+        await page.click("#play")  # pause
+        assert await page.evaluate("window.gcsView.player.playing") is False
+        k = await page.evaluate("window.gcsView.model.tick.k")
+        await page.evaluate("() => new Promise((r) => setTimeout(r, 300))")
+        assert await page.evaluate("window.gcsView.model.tick.k") == k  # paused means paused
     finally:
         await replay.close()
 

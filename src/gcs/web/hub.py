@@ -241,17 +241,24 @@ class ViewHub:
     async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=10.0, compress=False, max_msg_size=4096)
         await ws.prepare(request)
-        client = _Client(ws, self._queue_size)
-        hello = _encode({"type": "hello", **self.hello})
-        client.queue.append(hello)
-        client.queue.extend(self._events)
+        # the hello and the backlog go first, straight out; what is published meanwhile waits in the
+        # client's buffer (registered before the first await, so nothing falls between the two)
+        backlog = [_encode({"type": "hello", **self.hello}), *self._events]
         if self._last_tick is not None:
-            client.queue.append(self._last_tick)
+            backlog.append(self._last_tick)
+        client = _Client(ws, self._queue_size)
         client.aircraft = self._last_aircraft
-        client.wake.set()
         self._clients.add(client)
         self.stats.clients = len(self._clients)
         self.stats.connections += 1
+        try:
+            for text in backlog:
+                await ws.send_str(text)
+        except ConnectionError:
+            self._clients.discard(client)
+            self.stats.clients = len(self._clients)
+            return ws
+        client.wake.set()
         task = asyncio.create_task(client.pump(self.stats), name="web-client")
         self._tasks.add(task)
         try:

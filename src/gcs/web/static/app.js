@@ -366,7 +366,7 @@ function placeArrow(el, w, cx, cy, scalePx) {
   const ux = speed > 1e-6 ? w[0] / speed : 0, uy = speed > 1e-6 ? w[1] / speed : 0;
   setAttrs(el, {
     x1: cx - ux * len, y1: cy + uy * len, x2: cx + ux * len, y2: cy - uy * len, visibility: "visible",
-    "data-east": w[0], "data-north": w[1], "marker-end": "",
+    "data-east": w[0], "data-north": w[1],
   });
 }
 
@@ -400,8 +400,21 @@ function drawChart() {
   ctx.fillText(`max ${(max * 1000).toFixed(0)} ms`, 4, 10);
 }
 
+const truthAircraft = new Map();
+
 function drawTruth() {
   const t = S.truth;
+  const seen = new Set();
+  for (const a of (t && t.aircraft) || []) {
+    let el = truthAircraft.get(a.sysid);
+    if (!el) {
+      el = svg("circle", { class: "truth-aircraft", id: `truth-ac-${a.sysid}` }, $("truth-layer"));
+      truthAircraft.set(a.sysid, el);
+    }
+    setAttrs(el, { cx: a.east_m, cy: a.north_m, r: 5 / view.scale, visibility: "visible" });
+    seen.add(a.sysid);
+  }
+  for (const [sysid, el] of truthAircraft) if (!seen.has(sysid)) el.setAttribute("visibility", "hidden");
   const p = t && t.target_en_m && pt(t.target_en_m[0], t.target_en_m[1]);
   $("truth-trail").setAttribute("points", points(S.truthTrail.toArray()));
   if (!p) { $("truth-target").setAttribute("visibility", "hidden"); return; }
