@@ -135,6 +135,16 @@ async def test_web_flag_and_section() -> None:
         config_from_args(build_parser().parse_args(["run", "--web", "8181"]))
 
 
+async def test_a_taken_port_stops_the_daemon_at_start_with_os_error() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        h = Harness(overrides=web_config(port=taken.getsockname()[1]))
+        with pytest.raises(OSError, match="address"):
+            await h.daemon.run()
+    assert not h.daemon.ready.is_set()
+
+
 # -- the server ----------------------------------------------------------------------------------
 async def test_commands_need_the_token_and_the_same_origin(hub: ViewHub) -> None:
     url = hub.url + "api/command"
@@ -274,6 +284,43 @@ async def test_page_shows_aircraft_and_target_within_2_s_and_draws_the_tick(page
     assert await page.text_content("#row-3 td:nth-child(2)") == "GUIDED"
     hub.publish("event", {"t_s": 7.0, "level": "warning", "what": "aircraft link lost", "sysid": 2})
     await page.wait_for_function("() => document.querySelector('#events li.warning') !== null", timeout=5_000)
+
+
+@needs_browser
+async def test_map_tiles_are_an_optional_layer_placed_about_the_origin(page: Any, hub: ViewHub) -> None:
+    await page.goto(hub.url)
+    await wait_connected(page)
+    record = synthetic_record(3, n=3)
+    hub.publish("aircraft", synthetic_aircraft(record))
+    hub.publish("tick", tick_message(record))
+    await page.wait_for_function(
+        "() => document.querySelectorAll('g.aircraft[visibility=visible]').length === 3"
+    )
+    assert await page.evaluate("document.querySelectorAll('#tiles image').length") == 0  # off by default
+    await page.fill("#tiles-url", "/no-tiles-here/{z}/{x}/{y}.png")  # loopback: nothing leaves the machine
+    await page.check("#tiles-on")
+    await page.wait_for_function("() => document.querySelectorAll('#tiles image').length > 0")
+    tiles = await page.evaluate(
+        """() => ({
+            world: document.getElementById('world').getAttribute('transform'),
+            images: [...document.querySelectorAll('#tiles image')].map((im) => ({
+                href: im.getAttribute('href'), x: +im.getAttribute('x'), y: +im.getAttribute('y'),
+                w: +im.getAttribute('width'), h: +im.getAttribute('height')})),
+        })"""
+    )
+    # matrix(s 0 0 -s e f): (e, f) is the screen position of the local origin
+    ox, oy = (float(v) for v in tiles["world"].removeprefix("matrix(").removesuffix(")").split()[4:6])
+    here = [im for im in tiles["images"]
+            if im["x"] <= ox < im["x"] + im["w"] and im["y"] <= oy < im["y"] + im["h"]]
+    assert len(here) == 1
+    z, x, y = (int(v) for v in here[0]["href"].removesuffix(".png").split("/")[-3:])
+    lat, lon = math.radians(35.7185), -120.7623  # the origin of synthetic_aircraft
+    n = 2**z
+    assert x == math.floor((lon + 180.0) / 360.0 * n)
+    assert y == math.floor((1.0 - math.asinh(math.tan(lat)) / math.pi) / 2.0 * n)
+    # the zoom level is the first whose 256 px tiles are drawn at 256 px or less (never upscaled 2x)
+    assert 128.0 < here[0]["w"] <= 256.0 + 1e-6
+    assert len(tiles["images"]) <= 64
 
 
 @needs_browser

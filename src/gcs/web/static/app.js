@@ -622,6 +622,16 @@ function setPlaying(on) {
   if (on) { if (player.t >= player.t1) seek(player.t0); requestAnimationFrame(playFrame); }
 }
 
+function replayKeys(e) {  // space: play / pause; left / right: one tick back / on
+  if (e.target instanceof HTMLInputElement && e.target.type === "text") return;
+  if (e.key === " ") { e.preventDefault(); setPlaying(!player.playing); }
+  else if (e.key === "ArrowRight" || e.key === "ArrowLeft") {
+    e.preventDefault();
+    const i = Math.max(0, Math.min(player.ticks.length - 1, player.index + (e.key === "ArrowRight" ? 1 : -1)));
+    if (player.ticks.length) seek(player.ticks[i].t_s);
+  }
+}
+
 async function startReplay() {
   setConn("loading", "loading run");
   const doc = await (await fetch("/api/replay")).json();
@@ -638,6 +648,7 @@ async function startReplay() {
   $("play").addEventListener("click", () => setPlaying(!player.playing));
   $("speed").addEventListener("change", () => { player.speed = Number($("speed").value); });
   player.speed = Number($("speed").value);
+  document.addEventListener("keydown", replayKeys);
   setConn("live", `replay: ${player.ticks.length} ticks`);
   seek(player.t0);
 }
