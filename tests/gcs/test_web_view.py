@@ -287,6 +287,17 @@ async def test_page_shows_aircraft_and_target_within_2_s_and_draws_the_tick(page
 
 
 @needs_browser
+async def test_a_silent_daemon_shows_as_stale_until_data_flows_again(page: Any, hub: ViewHub) -> None:
+    await page.goto(hub.url)
+    await wait_connected(page)
+    state = "() => document.getElementById('conn').dataset.state"
+    await page.wait_for_function(f"() => ({state})() === 'stale'", timeout=15_000)  # nothing for > 3 s
+    assert "no data for" in (await page.text_content("#conn") or "")
+    hub.publish("aircraft", synthetic_aircraft(synthetic_record(1)))
+    await page.wait_for_function(f"() => ({state})() === 'live'", timeout=10_000)
+
+
+@needs_browser
 async def test_map_tiles_are_an_optional_layer_placed_about_the_origin(page: Any, hub: ViewHub) -> None:
     await page.goto(hub.url)
     await wait_connected(page)

@@ -517,7 +517,7 @@ function setConn(state, text) {
   const el = $("conn");
   el.dataset.state = state;
   el.textContent = text;
-  el.className = `badge ${state === "live" ? "conn-ok" : state === "lost" ? "conn-bad" : "conn-wait"}`;
+  el.className = `badge ${state === "live" ? "conn-ok" : state === "lost" || state === "stale" ? "conn-bad" : "conn-wait"}`;
 }
 
 function connect() {
@@ -528,6 +528,8 @@ function connect() {
     let msg;
     try { msg = JSON.parse(ev.data); } catch { return; }
     S.messages += 1;
+    S.lastMessageAt = performance.now();
+    if ($("conn").dataset.state === "stale") setConn("live", "connected");
     if (msg.type === "hello") {
       if (S.session !== null && S.session !== msg.session) resetModel();  // a restarted daemon
       S.session = msg.session; S.hello = msg;
@@ -544,6 +546,15 @@ function connect() {
     setTimeout(connect, retryMs);
     retryMs = Math.min(3000, retryMs * 2);
   };
+}
+
+// the daemon sends its aircraft at least once a second: a silent open socket means a stuck daemon
+const STALE_MS = 3000;
+function watchStaleness() {
+  if (ws && ws.readyState === WebSocket.OPEN && S.lastMessageAt !== undefined) {
+    const silent = performance.now() - S.lastMessageAt;
+    if (silent > STALE_MS) setConn("stale", `no data for ${(silent / 1000).toFixed(0)} s`);
+  }
 }
 
 async function sendCommand(command) {
@@ -685,7 +696,7 @@ async function main() {
   document.body.classList.toggle("has-truth", !!hello.truth);
   $("mode-badge").textContent = S.live ? "live" : "replay";
   $("title").textContent = hello.title || `${(hello.sysids || []).length} aircraft, ${hello.planner || ""}`;
-  if (S.live) connect();
+  if (S.live) { connect(); setInterval(watchStaleness, 1000); }
   else { $("replay-bar").hidden = false; await startReplay(); }
   scheduleRender();
 }
