@@ -604,7 +604,8 @@ function seek(t) {
   const k = lastAtOrBefore(player.truth, player.t);
   if (i < player.index || i - player.index > TRAIL_POINTS) {  // backwards or a long jump: rebuild
     const keepSession = S.session; resetModel(); S.session = keepSession;
-    player.index = Math.max(-1, i - TARGET_POINTS); player.evIndex = Math.max(-1, j - MAX_EVENTS); player.trIndex = Math.max(-1, k - TARGET_POINTS);
+    // replay the last TRAIL_POINTS ticks: enough to refill every ring as continuous play would
+    player.index = Math.max(-1, i - TRAIL_POINTS); player.evIndex = Math.max(-1, j - MAX_EVENTS); player.trIndex = Math.max(-1, k - TARGET_POINTS);
   }
   if (j < player.evIndex) { clearEvents(); player.evIndex = Math.max(-1, j - MAX_EVENTS); }
   for (let x = player.index + 1; x <= i; x++) onTick(player.ticks[x], true);
