@@ -14,6 +14,7 @@ import logging
 import sys
 import typing
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from gcs.config import SECTIONS, GcsConfig, coerce, field_types, load_config
@@ -118,7 +119,7 @@ def _view(args: argparse.Namespace) -> int:
         return 2
     _setup_logging("WARNING", False)
     try:
-        asyncio.run(serve_replay(doc, os.path.basename(args.run_log), host, port))
+        asyncio.run(serve_replay(doc, Path(args.run_log).name, host, port))
     except KeyboardInterrupt:
         return 0
     except OSError as exc:
