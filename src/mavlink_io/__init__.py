@@ -10,10 +10,15 @@ from mavlink_io.codec import (
     MavlinkMessage,
     SigningConfig,
     dialect,
+)
+from mavlink_io.errors import AddressError, MavlinkIoError, TransportClosedError
+from mavlink_io.signing import (
+    SignatureVerdict,
+    SigningStats,
+    SigningVerifier,
     signing_key_from_passphrase,
     signing_timestamp_now,
 )
-from mavlink_io.errors import AddressError, MavlinkIoError, TransportClosedError
 from mavlink_io.transport import (
     Address,
     Datagram,
@@ -36,7 +41,10 @@ __all__ = [
     "MavlinkMessage",
     "MemoryNetwork",
     "MemoryTransport",
+    "SignatureVerdict",
     "SigningConfig",
+    "SigningStats",
+    "SigningVerifier",
     "TransportClosedError",
     "TransportStats",
     "UdpTransport",

@@ -1,21 +1,31 @@
 """Sans-I/O MAVLink 2 codec on pymavlink's ``ardupilotmega`` dialect.
 
 A :class:`MavlinkCodec` turns datagrams into messages and messages into bytes; it never touches a
-socket or a clock (the signing timestamp source is injected). Parsing keeps one pymavlink parser state
-per remote peer (sequence numbers, signing stream timestamps), so several vehicles behind one port do
-not disturb each other. Garbage, bad CRCs, unknown message ids, bad signatures and rejected unsigned
-packets are counted in :class:`CodecStats` and dropped: ``parse`` never raises on input.
+socket or a clock (the signing timestamp source is injected). Garbage, bad CRCs, unknown message ids,
+bad signatures, replays and rejected unsigned packets are counted in :class:`CodecStats` and dropped:
+``parse`` never raises on input.
+
+No state is kept per source address: a datagram is self-contained (bytes of a packet left incomplete
+at its end are discarded), so one parser serves every peer, and the only state that outlives a
+datagram, signing's replay protection, belongs to the ``(sysid, compid, link_id)`` stream whatever
+address it comes from (:mod:`mavlink_io.signing`). Memory does not grow with the number of senders.
+Accepted signed messages carry ``get_signed() == True`` and their ``get_link_id()``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+from mavlink_io.signing import (
+    SignatureVerdict,
+    SigningVerifier,
+    signing_key_from_passphrase,
+    signing_timestamp_now,
+)
 
 __all__ = [
     "CodecStats",
@@ -30,20 +40,6 @@ __all__ = [
 #: A decoded pymavlink message (``dialect.MAVLink_message`` subclass).
 MavlinkMessage = Any
 
-# MAVLink signing timestamps count 10 us units since 2015-01-01T00:00:00Z.
-_SIGNING_EPOCH_UNIX_S = 1420070400.0
-
-
-def signing_timestamp_now() -> int:
-    """The current MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC)."""
-    return int((time.time() - _SIGNING_EPOCH_UNIX_S) * 1e5)
-
-
-def signing_key_from_passphrase(passphrase: str) -> bytes:
-    """The 32-byte secret key MAVProxy derives from a passphrase (SHA-256 of its UTF-8 bytes)."""
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
 @dataclass(frozen=True, slots=True)
 class SigningConfig:
     """MAVLink 2 message signing.
@@ -52,7 +48,8 @@ class SigningConfig:
         secret_key: 32-byte shared secret.
         link_id: link id written into outgoing signatures (0-255).
         sign_outgoing: sign every packed message.
-        accept_unsigned: accept incoming unsigned (or badly signed) packets; False enforces signing.
+        accept_unsigned: accept incoming unsigned packets; False enforces signing. Signed packets that
+            fail verification (wrong key, replayed, stale new stream) are refused either way.
         initial_timestamp: first outgoing signing timestamp; defaults to the wall clock at creation.
             Must keep increasing across restarts, which the wall clock gives.
     """
@@ -72,7 +69,13 @@ class SigningConfig:
 
 @dataclass(slots=True)
 class CodecStats:
-    """Counters of one codec; all monotonically increasing."""
+    """Counters of one codec; all monotonically increasing.
+
+    ``signature_rejected`` is the sum of the signing refusals: ``unsigned_rejected`` (no signature
+    while signing is required), ``bad_signature`` (wrong key or altered), ``replayed`` (not newer
+    than its stream's newest, from any address) and ``stale_new_stream`` (a new stream more than a
+    minute behind our timestamp).
+    """
 
     datagrams_in: int = 0
     bytes_in: int = 0
@@ -81,6 +84,11 @@ class CodecStats:
     truncated: int = 0
     signature_rejected: int = 0
     unsigned_accepted: int = 0
+    signed_accepted: int = 0
+    unsigned_rejected: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    stale_new_stream: int = 0
     messages_out: int = 0
     bytes_out: int = 0
 
@@ -98,13 +106,14 @@ class _ByteSink:
 
 
 class MavlinkCodec:
-    """MAVLink 2 parser (one state per peer) and packer (one outgoing sequence) for one identity.
+    """MAVLink 2 parser (shared by all peers) and packer (one outgoing sequence) for one identity.
 
     Args:
         source_system: system id of this side (e.g. 255 for a GCS, 1.. for a vehicle).
         source_component: component id of this side (e.g. 190 for a GCS, 1 for an autopilot).
         signing: optional signing configuration for both directions.
         on_rejected: called with the peer key whenever a packet is dropped (for logging).
+        signing_clock: our signing timestamp source for incoming checks (default: the wall clock).
     """
 
     def __init__(
@@ -114,6 +123,7 @@ class MavlinkCodec:
         *,
         signing: SigningConfig | None = None,
         on_rejected: Callable[[Hashable, str], None] | None = None,
+        signing_clock: Callable[[], int] = signing_timestamp_now,
     ) -> None:
         if not 0 <= source_system <= 255 or not 0 <= source_component <= 255:
             raise ValueError("source_system and source_component must be in 0..255")
@@ -124,7 +134,12 @@ class MavlinkCodec:
         self._on_rejected = on_rejected
         self._sink = _ByteSink()
         self._packers: dict[int, Any] = {}
-        self._parsers: dict[Hashable, Any] = {}
+        self.verifier = (
+            SigningVerifier(signing.secret_key, clock=signing_clock) if signing is not None else None
+        )
+        # no signing key on the parser: signatures are checked by self.verifier (see module doc)
+        self._parser = dialect.MAVLink(self._sink, srcSystem=source_system, srcComponent=source_component)
+        self._parser.robust_parsing = True
         self._packer(source_component)
 
     # -- packing ---------------------------------------------------------------------------------
@@ -139,8 +154,6 @@ class MavlinkCodec:
             mav.signing.timestamp = (
                 cfg.initial_timestamp if cfg.initial_timestamp is not None else signing_timestamp_now()
             )
-            accept = cfg.accept_unsigned
-            mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: accept
         return mav
 
     def _packer(self, component: int) -> Any:
@@ -168,16 +181,11 @@ class MavlinkCodec:
         """Decode every valid message in one datagram from ``peer``; drop and count the rest.
 
         A datagram is self-contained: bytes of a packet left incomplete at its end are discarded
-        rather than joined with the next datagram.
+        rather than joined with the next datagram. ``peer`` only names the sender in ``on_rejected``.
         """
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        mav = self._parsers.get(peer)
-        if mav is None:
-            mav = self._new_mavlink(self.source_component)
-            self._parsers[peer] = mav
-        before_reject = mav.signing.reject_count
-        before_unsigned = mav.signing.unsigned_count
+        mav = self._parser
         try:
             decoded = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises a few non-MAVError errors on hostile input
@@ -187,26 +195,47 @@ class MavlinkCodec:
         for msg in decoded:
             if msg.get_type() == "BAD_DATA":
                 self._drop(peer, str(getattr(msg, "reason", "bad data")))
-            else:
+            elif self._signature_accepted(msg, peer):
                 messages.append(msg)
         if mav.buf_len() > 0:
             self.stats.truncated += 1
-            self._reset_parser(mav)
             self._drop(peer, "truncated packet at end of datagram")
-        self.stats.signature_rejected += mav.signing.reject_count - before_reject
-        self.stats.unsigned_accepted += mav.signing.unsigned_count - before_unsigned
+        self._reset_parser(mav)
         self.stats.messages_in += len(messages)
         return messages
 
-    def forget_peer(self, peer: Hashable) -> None:
-        """Drop the parser state kept for ``peer``."""
-        self._parsers.pop(peer, None)
+    def _signature_accepted(self, msg: MavlinkMessage, peer: Hashable) -> bool:
+        if self.verifier is None or self.signing is None:
+            return True
+        verdict, link_id = self.verifier.verify(msg.get_msgbuf())
+        if verdict is SignatureVerdict.VALID:
+            msg._signed = True
+            msg._link_id = link_id
+            self.stats.signed_accepted += 1
+            return True
+        if verdict is SignatureVerdict.UNSIGNED:
+            if self.signing.accept_unsigned:
+                self.stats.unsigned_accepted += 1
+                return True
+            self.stats.unsigned_rejected += 1
+        elif verdict is SignatureVerdict.BAD_SIGNATURE:
+            self.stats.bad_signature += 1
+        elif verdict is SignatureVerdict.REPLAYED:
+            self.stats.replayed += 1
+        else:
+            self.stats.stale_new_stream += 1
+        self.stats.signature_rejected += 1
+        if self._on_rejected is not None:
+            self._on_rejected(peer, f"{msg.get_type()} from {msg.get_srcSystem()}/{msg.get_srcComponent()}: "
+                                    f"signing: {verdict.value}")
+        return False
 
     @staticmethod
     def _reset_parser(mav: Any) -> None:
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = dialect.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def _drop(self, peer: Hashable, reason: str) -> None:
         self.stats.bad_data += 1
