@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.authority import parse_pin
 from gcs.errors import ConfigError
 from planner.params import MHE_RESIDUAL_WEIGHTS
 
@@ -68,7 +69,13 @@ class LinkConfig:
         signing_passphrase: MAVLink 2 signing secret as a MAVProxy passphrase (SHA-256); empty = off.
         signing_key_hex: the 32-byte signing secret as 64 hex digits (overrides the passphrase).
         signing_link_id: link id of our signatures.
-        signing_required: refuse unsigned or badly signed incoming packets.
+        signing_required: refuse unsigned incoming packets (badly signed and replayed ones are
+            refused whenever a key is set).
+        pinned_addresses: ``"sysid=host:port"`` (or ``"sysid/compid=host:port"`` for one component):
+            packets claiming that sysid (component) from any other address are refused, whatever
+            their signature. Empty: routes are learnt (docs/SAFETY.md).
+        receive_buffer_bytes: SO_RCVBUF asked for each UDP socket (the kernel may cap it at
+            net.core.rmem_max; the granted size is in the statistics); 0 keeps the system default.
     """
 
     listen: tuple[str, ...] = ("127.0.0.1:14550",)
@@ -86,9 +93,17 @@ class LinkConfig:
     signing_key_hex: str = ""
     signing_link_id: int = 0
     signing_required: bool = False
+    pinned_addresses: tuple[str, ...] = ()
+    receive_buffer_bytes: int = 4 * 1024 * 1024
 
     def __post_init__(self) -> None:
         _check(bool(self.listen or self.connect), "link: need at least one listen or connect address")
+        for pin in self.pinned_addresses:
+            try:
+                parse_pin(pin)
+            except ValueError as exc:
+                raise ConfigError(f"link.pinned_addresses: {exc}") from None
+        _check(0 <= self.receive_buffer_bytes <= 1 << 30, "link.receive_buffer_bytes must be in 0..2**30")
         for a in self.listen:
             _check_address(a, "link.listen")
         for a in self.connect:
@@ -272,12 +287,20 @@ class SafetyConfig:
         max_consecutive_failures: planner steps in a row without convergence before disengaging.
         disengage_mode: after a disengagement: ``none`` (leave the mode; the autopilot loiters when
             setpoints stop), ``loiter`` or ``rtl`` (command that mode).
+        resume_on_control_mode: an aircraft whose mode someone else changed (commanding stopped at
+            once) is commanded again when its HEARTBEAT shows the control mode (GUIDED / OFFBOARD)
+            again, set by someone else; off: only an operator ``engage`` brings it back.
+        reengage_after_reboot: a rebooted aircraft (a new boot session) is a new aircraft: acquired,
+            warmed up and engaged again like at start-up (under ``auto_engage``); off: left alone
+            until an operator ``engage``.
     """
 
     max_detection_age_s: float = 2.5
     max_state_age_s: float = 1.0
     max_consecutive_failures: int = 5
     disengage_mode: str = "none"
+    resume_on_control_mode: bool = False
+    reengage_after_reboot: bool = True
 
     def __post_init__(self) -> None:
         _check(self.max_detection_age_s > 0.0, "safety.max_detection_age_s must be > 0")

@@ -24,6 +24,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from gcs.authority import RouteEvent, RouteTable, pins_from
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
@@ -32,7 +33,7 @@ from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
-from gcs.safety import Authority, safe_roll_command
+from gcs.safety import may_command, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
@@ -205,6 +206,8 @@ class Daemon:
             self._on_message,
             connect_peers=peers,
             on_packet=self.tlog.write if self.tlog else None,
+            route_table=RouteTable(cfg.link.link_timeout_s, pins_from(cfg.link.pinned_addresses)),
+            on_route_event=self._on_route_event,
         )
         if cfg.mqtt.enabled:
             self.mqtt = MqttBridge(cfg.mqtt, self._on_mqtt_detection, self.operator_command)
@@ -341,6 +344,9 @@ class Daemon:
         if self.mqtt is not None and ev.level != "info":
             self.mqtt.publish("events", record)
 
+    def _on_route_event(self, ev: RouteEvent) -> None:
+        self._event(Event(ev.level, ev.what, dict(ev.extra)))
+
     def _on_rejected(self, peer: Any, reason: str) -> None:
         log.debug("dropped datagram from %s: %s", peer, reason)
 
@@ -387,12 +393,21 @@ class Daemon:
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
             new, before = (vs.attitude, old.attitude) if kind == "ATTITUDE" else (vs.position, old.position)
             if new is not None and new is not before:  # accepted (not a rejected or out-of-order copy)
+                boots = self.clocks.reboots(sysid)
                 self._clock_events(self.clocks.observe_telemetry(sysid, new.time_boot_ms, now))
+                if self.clocks.reboots(sysid) != boots:
+                    self._new_boot_session(sysid)
             self._on_telemetry(sysid, vs, now)
         elif kind == "SYSTEM_TIME" and component == 1:
             self._clock_events(
                 self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
             )
+
+    def _new_boot_session(self, sysid: int) -> None:
+        """Execute the core's decision on a rebooted aircraft: stop its setpoints at once."""
+        self.streamer.stop(sysid)
+        for ev in self.core.on_new_boot_session(sysid):
+            self._event(ev)
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
         t = vs.time_boot_ms
@@ -482,6 +497,8 @@ class Daemon:
         while True:
             await asyncio.sleep(0.5)
             now = time.monotonic()
+            if self.link is not None:
+                self.link.expire_routes()
             for s, vs in self.vehicles.items():
                 up = vs.connected(now, timeout)
                 if self._connected[s] and not up:
@@ -552,6 +569,8 @@ class Daemon:
                 except PlannerWorkerError as exc:
                     self._event(Event("error", "planner worker error", {"error": str(exc)}))
                     result = PlanResult(PlanStatus.FAILED, None)
+            if self.link is not None:
+                self.core.route_conflicts = self.link.route_table.conflicted_sysids(time.monotonic())
             actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
             actions.record["tick_trigger"] = trigger
             self._execute(actions, t_ms, trigger_wall)
@@ -657,14 +676,12 @@ class Daemon:
 
     # -- outbound --------------------------------------------------------------------------------
     def _may_command(self, sysid: int) -> bool:
-        auth = self.core.authority.get(sysid)
-        vs = self.vehicles[sysid]
-        if auth is Authority.REQUESTING and self.core.profile.needs_prestream:
-            return True
-        return (
-            auth is Authority.CONTROLLED
-            and vs.heartbeat is not None
-            and self.core.profile.in_control_mode(vs.heartbeat.custom_mode)
+        hb = self.vehicles[sysid].heartbeat
+        return may_command(
+            self.core.authority.get(sysid),
+            hb is not None and self.core.profile.in_control_mode(hb.custom_mode),
+            self.core.profile.needs_prestream,
+            self.link is not None and self.link.route_conflicted(sysid),
         )
 
     def _send_setpoint(self, sysid: int, roll_mav_rad: float, stamp_ms: int) -> bool:

@@ -1,9 +1,11 @@
 """MAVLink links of the daemon: UDP endpoints (listening and/or connecting), sysid routing, the GCS
 HEARTBEAT, stream requests and COMMAND_LONG / COMMAND_ACK matching.
 
-Several aircraft may share one port: packets teach the route ``sysid -> (endpoint, address)`` (the
-first packet, then only an autopilot HEARTBEAT may move it) and every targeted send goes only to that
-route (pymavlink's udpin would answer the last peer heard).
+Several aircraft may share one port: packets teach the routes ``(sysid, compid) -> (endpoint,
+address)`` under the rules of :class:`gcs.authority.RouteTable` (a route never moves on one packet;
+with signing only a validly signed packet moves it; without, a second source is a conflict), every
+message is used only if its route allows it, and every targeted send goes only to the autopilot
+component's route (pymavlink's udpin would answer the last peer heard).
 Systems other than the configured aircraft and target are counted and ignored. Commands: one in
 flight per vehicle, matched to COMMAND_ACK by a future, retried with ``confirmation`` incremented.
 """
@@ -16,6 +18,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from gcs.authority import RouteEvent, RouteStats, RouteTable
 from gcs.errors import CommandRejectedError, CommandTimeoutError
 from mavlink_io import (
     Address,
@@ -63,7 +66,7 @@ class LinkStats:
     commands_sent: int = 0
     command_retries: int = 0
     command_timeouts: int = 0
-    route_changes_refused: int = 0
+    routes: RouteStats = field(default_factory=RouteStats)
     unknown_systems: set[int] = field(default_factory=set)
 
 
@@ -80,6 +83,8 @@ class MavlinkLink:
         on_message: called for every accepted message (after routing).
         connect_peers: (endpoint index, address) pairs to send to before anything is heard from them.
         on_packet: recorder hook, called with ("in" | "out", raw packet bytes).
+        route_table: the route authority (default: no pins, sources hold routes for 3 s of silence).
+        on_route_event: called with every route event (conflicts, moves, refused sources).
     """
 
     def __init__(
@@ -92,6 +97,8 @@ class MavlinkLink:
         connect_peers: Iterable[tuple[int, Address]] = (),
         on_packet: PacketHook | None = None,
         clock: Callable[[], float] = time.monotonic,
+        route_table: RouteTable | None = None,
+        on_route_event: Callable[[RouteEvent], None] | None = None,
     ) -> None:
         self.endpoints = endpoints
         self.codec = codec
@@ -100,8 +107,9 @@ class MavlinkLink:
         self._connect_peers = list(connect_peers)
         self._on_packet = on_packet
         self._clock = clock
-        self.routes: dict[int, Route] = {}
-        self.stats = LinkStats()
+        self.route_table = route_table if route_table is not None else RouteTable(hold_s=3.0)
+        self._on_route_event = on_route_event
+        self.stats = LinkStats(routes=self.route_table.stats)
         self._acks: dict[tuple[int, int], asyncio.Future[MavlinkMessage]] = {}
         self._locks: dict[int, asyncio.Lock] = {}
         self.closed = False
@@ -117,19 +125,38 @@ class MavlinkLink:
                 return
             self.handle_datagram(endpoint, datagram.data, datagram.source)
 
+    @property
+    def routes(self) -> dict[int, Route]:
+        """Where commands go, per system heard (its autopilot component's source)."""
+        out = {}
+        for sysid in self.known_systems:
+            src = self.route_table.command_route(sysid)
+            if src is not None:
+                out[sysid] = Route(*src)
+        return out
+
     def handle_datagram(self, endpoint: int, data: bytes, source: Address) -> None:
-        """Decode one datagram (never raises on its content) and dispatch its messages."""
-        for msg in self.codec.parse(data, peer=(endpoint, source)):
+        """Decode one datagram (never raises on its content) and dispatch the messages its route
+        authority allows."""
+        now = self._clock()
+        origin = (endpoint, source)
+        self.route_table.heard(origin, now)
+        for msg in self.codec.parse(data, peer=origin):
             sysid = msg.get_srcSystem()
             if sysid not in self.known_systems:
                 self.stats.unknown_system_messages += 1
-                if sysid not in self.stats.unknown_systems:
+                if sysid not in self.stats.unknown_systems and len(self.stats.unknown_systems) < 256:
                     self.stats.unknown_systems.add(sysid)
                     log.warning("ignoring messages from unknown system %d at %s:%d", sysid, *source)
                 continue
+            compid = msg.get_srcComponent()
+            use, events = self.route_table.observe(sysid, compid, origin, msg.get_signed(), now)
+            for ev in events:
+                self._route_event(ev)
+            if not use:
+                continue
             if self._on_packet is not None:
                 self._on_packet("in", bytes(msg.get_msgbuf()))
-            self._learn_route(sysid, Route(endpoint, source), msg)
             if msg.get_type() == "COMMAND_ACK":
                 self._resolve_ack(sysid, msg)
             try:
@@ -137,19 +164,20 @@ class MavlinkLink:
             except Exception:  # a bug in a handler must not kill the receiver on hostile input
                 log.exception("error handling %s from system %d", msg.get_type(), sysid)
 
-    def _learn_route(self, sysid: int, route: Route, msg: MavlinkMessage) -> None:
-        """The first packet of a system sets its route; moving it needs an autopilot HEARTBEAT from
-        the new address, so a stray or malformed datagram claiming a known sysid (without signing we
-        cannot tell) does not redirect that aircraft's setpoints for the next second."""
-        old = self.routes.get(sysid)
-        if old == route:
-            return
-        if old is None or (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1):
-            self.routes[sysid] = route
-            if old is not None:
-                log.warning("system %d moved from %s:%d to %s:%d", sysid, *old.address, *route.address)
-            return
-        self.stats.route_changes_refused += 1
+    def _route_event(self, ev: RouteEvent) -> None:
+        if self._on_route_event is not None:
+            self._on_route_event(ev)
+        else:
+            log.log(logging.WARNING if ev.level == "warning" else logging.INFO, "%s", ev.what)
+
+    def expire_routes(self) -> None:
+        """Housekeeping (call about once a second): end conflicts whose other source fell silent."""
+        for ev in self.route_table.expire(self._clock()):
+            self._route_event(ev)
+
+    def route_conflicted(self, sysid: int) -> bool:
+        """Sources of ``sysid`` conflict now: the aircraft must not be commanded."""
+        return self.route_table.conflicted(sysid, self._clock())
 
     def _resolve_ack(self, sysid: int, msg: MavlinkMessage) -> None:
         fut = self._acks.get((sysid, int(msg.command)))
@@ -172,9 +200,9 @@ class MavlinkLink:
         data = self.codec.pack(msg)
         if self._on_packet is not None:
             self._on_packet("out", data)
-        route = self.routes.get(sysid)
+        route = self.route_table.command_route(sysid)
         if route is not None:
-            self._send_bytes(data, route.endpoint, route.address)
+            self._send_bytes(data, *route)
             return True
         if self._connect_peers:
             for endpoint, address in self._connect_peers:
@@ -190,7 +218,7 @@ class MavlinkLink:
         data = self.codec.pack(msg)
         if self._on_packet is not None:
             self._on_packet("out", data)
-        targets = {(r.endpoint, r.address) for r in self.routes.values()} | set(self._connect_peers)
+        targets = self.route_table.sources() | set(self._connect_peers)
         for endpoint, address in sorted(targets):
             self._send_bytes(data, endpoint, address)
 

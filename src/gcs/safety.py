@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from gcs.detections import Detection
 
-__all__ = ["Authority", "FailureCounter", "fresh_detections", "safe_roll_command"]
+__all__ = ["Authority", "FailureCounter", "fresh_detections", "may_command", "safe_roll_command"]
 
 
 def safe_roll_command(roll_rad: float, limit_rad: float) -> float | None:
@@ -45,8 +45,22 @@ class Authority(enum.Enum):
     REQUESTING = "requesting"
     #: its HEARTBEAT confirms the mode we put it in: we may command it.
     CONTROLLED = "controlled"
-    #: someone else changed its mode after we took it: hands off until an operator engage command.
+    #: someone else changed its mode after we took it: hands off until an operator engage command
+    #: (or, by policy, its return to the control mode or a reboot: gcs.authority).
     OVERRIDDEN = "overridden"
+
+
+def may_command(
+    authority: Authority | None, in_control_mode: bool, prestreaming: bool, conflicted: bool
+) -> bool:
+    """Whether a setpoint may go to an aircraft now: never while its MAVLink sources conflict; while
+    a PX4 OFFBOARD request pre-streams (``prestreaming``); otherwise only when controlled and its
+    latest verified HEARTBEAT shows the control mode."""
+    if conflicted:
+        return False
+    if authority is Authority.REQUESTING and prestreaming:
+        return True
+    return authority is Authority.CONTROLLED and in_control_mode
 
 
 @dataclass(slots=True)

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs import frames
+from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
@@ -213,6 +214,8 @@ class TrackerCore:
         self.phase = Phase.IDLE
         self.operator_engage = False
         self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
+        #: aircraft whose MAVLink sources conflict (gcs.authority.RouteTable): never commanded.
+        self.route_conflicts: set[int] = set()
         self.failures = FailureCounter(config.safety.max_consecutive_failures)
         self.session: _Session | None = None
         #: aircraft left out of the current plan because their telemetry was too old at the tick.
@@ -248,19 +251,41 @@ class TrackerCore:
 
     # -- authority -------------------------------------------------------------------------------
     def on_heartbeat(self, vs: VehicleState) -> Event | None:
-        """Operator override detection: a controlled aircraft left the mode we put it in."""
+        """Mode authority on a verified HEARTBEAT (gcs.authority.authority_on_heartbeat): a controlled
+        aircraft that left the mode we put it in is no longer commanded, at once; an overridden one
+        back in the control mode is commanded again when ``safety.resume_on_control_mode``."""
         s = vs.sysid
         hb = vs.heartbeat
-        if hb is None or self.authority.get(s) is not Authority.CONTROLLED:
+        current = self.authority.get(s)
+        if hb is None or current is None:
             return None
-        if self.profile.in_control_mode(hb.custom_mode):
+        in_mode = self.profile.in_control_mode(hb.custom_mode)
+        new, why = authority_on_heartbeat(current, in_mode, self.config.safety.resume_on_control_mode)
+        if why is None:
             return None
-        self.authority[s] = Authority.OVERRIDDEN
-        return Event(
+        self.authority[s] = new
+        return Event("warning" if new is Authority.OVERRIDDEN else "info", why,
+                     {"sysid": s, "custom_mode": hb.custom_mode})
+
+    def on_new_boot_session(self, sysid: int) -> list[Event]:
+        """The aircraft rebooted (its clock started again): under ``safety.reengage_after_reboot`` it
+        is a new aircraft, acquired and warmed up again and re-engaged like at start-up; otherwise it
+        is left alone until an operator ``engage``. The plan restarts (no window across a reboot)."""
+        current = self.authority.get(sysid)
+        if current is None:
+            return []
+        policy = self.config.safety.reengage_after_reboot
+        self.authority[sysid] = authority_on_new_boot(current, policy)
+        restarted = self.session is not None and sysid in self.session.sysids
+        if restarted:
+            self.session = None
+        return [Event(
             "warning",
-            "mode changed by someone else: stopped commanding this aircraft",
-            {"sysid": s, "custom_mode": hb.custom_mode},
-        )
+            "aircraft rebooted (new boot session): "
+            + ("acquired again, warm-up and engagement as at start-up" if policy
+               else "left alone until an operator engage"),
+            {"sysid": sysid, "authority": self.authority[sysid].value, "plan_restarted": restarted},
+        )]
 
     def mode_request_done(self, sysid: int, confirmed: bool) -> Event:
         if self.authority.get(sysid) is Authority.REQUESTING:
@@ -582,6 +607,8 @@ class TrackerCore:
             for j, s in enumerate(tick.sysids):
                 auth = self.authority[s]
                 u = safe_roll_command(float(result.roll_commands_rad[j]), self.roll_limit_rad)
+                if s in self.route_conflicts:
+                    continue  # its sources conflict: neither commanded nor asked for control
                 if auth is Authority.STANDBY:
                     self.authority[s] = Authority.REQUESTING
                     actions.mode_requests.append(s)

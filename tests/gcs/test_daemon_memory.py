@@ -237,15 +237,17 @@ async def test_hostile_input_is_counted_and_ignored(harness: Harness) -> None:
     intruder.send_to(bytes(range(256)), ("127.0.0.1", 14550))
     intruder.send_to(codec.pack(dialect.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)), ("127.0.0.1", 14550))
     nan_codec = MavlinkCodec(1, 1)
-    intruder.send_to(
-        nan_codec.pack(dialect.MAVLink_attitude_message(99_000, float("nan"), 0, 0, 0, 0, 0)),
-        ("127.0.0.1", 14550),
-    )
+    nan_attitude = nan_codec.pack(dialect.MAVLink_attitude_message(99_000, float("nan"), 0, 0, 0, 0, 0))
+    # from another address it is a conflicting source for sysid 1 (dropped unread); from the
+    # aircraft's own address the state reducer refuses it
+    intruder.send_to(nan_attitude, ("127.0.0.1", 14550))
+    harness.aircraft[1].transport.send_to(nan_attitude, ("127.0.0.1", 14550))
     for _ in range(3):
         rec = await harness.tick()
     stats = harness.daemon.stats()
     assert stats["codec"]["bad_data"] >= 1
     assert stats["link"]["unknown_system_messages"] == 1
+    assert stats["link"]["routes"]["conflicting_packets"] == 1
     assert stats["vehicle_rejected"][1] == 1
     assert rec["k"] == 3
     assert rec["fused_target_en_m"] is not None
