@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import time
 from typing import Any
 
 from gcs_testkit import ScriptedAircraft
@@ -101,9 +102,11 @@ class UdpHarness(Harness):
         return self
 
     async def wait_for(self, predicate: Any, timeout_s: float = 10.0) -> None:
-        async with asyncio.timeout(timeout_s):
-            while not predicate():
-                await asyncio.sleep(0.01)
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"condition not met within {timeout_s} s")
+            await asyncio.sleep(0.01)
 
 
 def free_udp_port() -> int:
