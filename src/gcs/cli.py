@@ -20,6 +20,7 @@ from typing import Any
 from gcs.config import SECTIONS, GcsConfig, coerce, field_types, load_config
 from gcs.errors import ConfigError, GcsError
 from gcs.recorder import JsonLogFormatter
+from mavlink_io import AddressError
 
 __all__ = ["build_parser", "config_from_args", "main"]
 
@@ -102,6 +103,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         asyncio.run(Daemon(config).run(install_signal_handlers=True))
+    except AddressError as exc:  # a port in use, an address not of this host: one line, not a traceback
+        print(f"gcs: cannot start: {exc}", file=sys.stderr)
+        return 2
     except GcsError as exc:
         logging.getLogger("gcs").error("%s", exc)
         return 1

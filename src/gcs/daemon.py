@@ -16,6 +16,7 @@ setpoint is stamped with its tick's instant on the receiving aircraft's own cloc
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -54,6 +55,12 @@ log = logging.getLogger("gcs.daemon")
 
 EndpointOpener = Callable[[Address], Awaitable[DatagramTransport]]
 
+#: tick and event records kept in memory (Daemon.tick_records, Daemon.events); the run log has all.
+RECENT_TICKS = 100
+RECENT_EVENTS = 1000
+#: events held until the run log's meta line (the first tick); beyond, the oldest are dropped.
+EARLY_EVENTS = 1000
+
 
 async def _open_udp(address: Address) -> DatagramTransport:
     return await UdpTransport.open(address)
@@ -90,7 +97,19 @@ class Daemon:
         self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
         self.worker = PlannerWorker(planner_factory, config.planner.worker)
+        if open_endpoint is _open_udp:  # the configured burst-sized receive buffer
+            rcvbuf = config.link.receive_buffer_bytes
+
+            async def open_udp(address: Address) -> DatagramTransport:
+                return await UdpTransport.open(address, receive_buffer_bytes=rcvbuf)
+
+            open_endpoint = open_udp
         self._open_endpoint = open_endpoint
+        #: per endpoint: (kernel drops last reported, wall time of that report)
+        self._drops_reported: dict[int, tuple[int, float]] = {}
+        #: connect endpoints, and per endpoint (datagrams in, wall time they last changed, warned)
+        self._connect_endpoints: list[int] = []
+        self._peer_heard: dict[int, tuple[int, float, bool]] = {}
         self.link: MavlinkLink | None = None
         self.tlog: TlogWriter | None = None
         self.run_log: RunLog | None = None
@@ -110,10 +129,14 @@ class Daemon:
         self._evasive_started = False
         self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
-        self._early_events: list[dict[str, Any]] = []
+        # bounded: the run log keeps the whole history, memory keeps only the latest records (for
+        # tests and tools; a day at 1 Hz would otherwise hold ~90 000 tick records)
+        self._early_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=EARLY_EVENTS)
         self.ticks_dropped = 0
-        self.events: list[dict[str, Any]] = []
-        self.tick_records: list[dict[str, Any]] = []
+        #: the latest event records (oldest dropped beyond RECENT_EVENTS).
+        self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EVENTS)
+        #: the latest tick records (oldest dropped beyond RECENT_TICKS).
+        self.tick_records: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_TICKS)
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
@@ -146,6 +169,8 @@ class Daemon:
 
     def stats(self) -> dict[str, Any]:
         link = self.link
+        for t in link.endpoints if link else ():
+            t.poll_kernel_stats()
         return {
             "codec": dataclasses.asdict(link.codec.stats) if link else {},
             "link": {k: v for k, v in dataclasses.asdict(link.stats).items() if k != "unknown_systems"}
@@ -198,6 +223,10 @@ class Daemon:
             self.tlog = TlogWriter(cfg.recorder.tlog)
         if cfg.recorder.run_log:
             self.run_log = RunLog(cfg.recorder.run_log)
+        for log_file in (self.tlog, self.run_log):
+            if log_file is not None and log_file.rotated is not None:
+                self._event(Event("info", "previous run's log rotated", {"to": str(log_file.rotated)}))
+        self._connect_endpoints = [i for i, _ in peers]
         known = (*self.sysids, cfg.engagement.target_sysid)
         self.link = MavlinkLink(
             endpoints,
@@ -330,8 +359,6 @@ class Daemon:
         self.events.append(record)
         for q in self._event_listeners:
             q.put_nowait(record)
-        if len(self.events) > 10_000:
-            del self.events[:1000]
         level = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}.get(
             ev.level, logging.INFO
         )
@@ -499,6 +526,8 @@ class Daemon:
             now = time.monotonic()
             if self.link is not None:
                 self.link.expire_routes()
+                self._report_kernel_drops(now)
+                self._watch_connect_peers(now, timeout)
             for s, vs in self.vehicles.items():
                 up = vs.connected(now, timeout)
                 if self._connected[s] and not up:
@@ -524,6 +553,44 @@ class Daemon:
                     },
                     retain=True,
                 )
+
+    def _watch_connect_peers(self, now: float, timeout_s: float) -> None:
+        """A warning event when a ``connect`` peer has sent nothing for ``link_timeout_s`` (once per
+        silence; an info event when it answers again)."""
+        assert self.link is not None
+        for i in self._connect_endpoints:
+            t = self.link.endpoints[i]
+            count = t.stats.datagrams_in
+            last_count, since, warned = self._peer_heard.setdefault(i, (count, now, False))
+            peer = next(f"{h}:{p}" for e, (h, p) in self.link.connect_peers if e == i)
+            if count != last_count:
+                if warned:
+                    self._event(Event("info", "connect peer answering", {"peer": peer}))
+                self._peer_heard[i] = (count, now, False)
+            elif not warned and now - since > timeout_s:
+                self._peer_heard[i] = (count, since, True)
+                self._event(Event(
+                    "warning",
+                    f"connect peer {peer} silent for more than link_timeout_s ({timeout_s:g} s)",
+                    {"peer": peer, "silence_s": now - since},
+                ))
+
+    def _report_kernel_drops(self, now: float, every_s: float = 10.0) -> None:
+        """Refresh the kernel's drop counters; a warning event when they grew (at most every 10 s)."""
+        assert self.link is not None
+        for i, t in enumerate(self.link.endpoints):
+            t.poll_kernel_stats()
+            drops = t.stats.kernel_drops
+            reported, at = self._drops_reported.get(i, (0, -float("inf")))
+            if drops > reported and now - at >= every_s:
+                self._drops_reported[i] = (drops, now)
+                host, port = t.local_address
+                self._event(Event(
+                    "warning",
+                    "kernel dropped datagrams: socket receive buffer full",
+                    {"endpoint": f"{host}:{port}", "dropped": drops - reported, "total": drops,
+                     "receive_buffer_bytes": t.stats.receive_buffer_bytes},
+                ))
 
     # -- ticks -----------------------------------------------------------------------------------
     async def _wait_detections(self, t_ms: int) -> None:
@@ -633,8 +700,6 @@ class Daemon:
         if self.run_log is not None:
             self.run_log.write(record)
         self.tick_records.append(record)
-        if len(self.tick_records) > 100_000:
-            del self.tick_records[:10_000]
         for q in self._tick_listeners:
             q.put_nowait(record)
         if self.mqtt is not None:

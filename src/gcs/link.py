@@ -135,6 +135,11 @@ class MavlinkLink:
                 out[sysid] = Route(*src)
         return out
 
+    @property
+    def connect_peers(self) -> list[tuple[int, Address]]:
+        """The (endpoint index, address) pairs configured with ``connect``."""
+        return list(self._connect_peers)
+
     def handle_datagram(self, endpoint: int, data: bytes, source: Address) -> None:
         """Decode one datagram (never raises on its content) and dispatch the messages its route
         authority allows."""

@@ -5,14 +5,24 @@ solve.
 Planners are built per :class:`PlannerSpec` (kind + TrackingParams + SolverOptions) and cached in the
 worker; a spec for N-1 aircraft (after a loss) builds a second planner. All calls on one worker are
 serialised (one executor thread / one process).
+
+A worker process dies with the daemon whatever kills the daemon (SIGKILL included): on Linux the kernel
+sends it SIGKILL when the daemon's main thread dies (``prctl(PR_SET_PDEATHSIG)``), and a watchdog
+thread in the worker exits it when its parent pid changes (other systems, and the race where the
+daemon died before the prctl). multiprocessing's resource tracker then sees its pipe close and exits.
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -78,8 +88,36 @@ SINGLE_THREAD_ENV = {
 }
 
 
-def _process_init(factory: PlannerFactory) -> None:
+#: PR_SET_PDEATHSIG of <linux/prctl.h>.
+_PR_SET_PDEATHSIG = 1
+#: how often the worker's watchdog looks at its parent pid [s].
+PARENT_POLL_S = 0.5
+
+
+def die_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Make this process exit when ``parent_pid`` is no longer its parent (see the module doc)."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # no prctl: the watchdog alone
+    if os.getppid() != parent_pid:  # the parent died before the prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _process_init(factory: PlannerFactory, parent_pid: int | None = None) -> None:
     global _PROCESS_CACHE
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
     _PROCESS_CACHE = _Cache(factory)
 
 
@@ -130,7 +168,7 @@ class PlannerWorker:
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_process_init,
-            initargs=(self._factory,),
+            initargs=(self._factory, os.getpid()),
         )
 
     async def _run(self, op: str, spec: PlannerSpec, measurement: Measurement | None) -> Any:

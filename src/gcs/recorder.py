@@ -4,6 +4,10 @@ structured log format.
 The .tlog is what MAVProxy and QGroundControl write and pymavlink's ``mavutil.mavlink_connection``
 / ``mavlogdump.py`` read: for every packet, an 8-byte big-endian timestamp in microseconds since the
 Unix epoch, then the raw packet.
+
+One file holds one run: a log path that already holds a previous run is rotated first
+(:func:`rotate_existing`: ``run.jsonl`` -> ``run.jsonl.1``, an older ``.1`` -> ``.2`` and so on, as
+logrotate numbers them), so a restart never appends a second meta line or a second tick count to a file.
 """
 
 from __future__ import annotations
@@ -18,15 +22,35 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["JsonLogFormatter", "RunLog", "TlogWriter", "jsonable"]
+__all__ = ["JsonLogFormatter", "RunLog", "TlogWriter", "jsonable", "rotate_existing"]
 
 RUN_LOG_VERSION = 1
 
 
+def rotate_existing(path: str | Path) -> Path | None:
+    """Move a non-empty file at ``path`` to ``path.1`` (shifting ``.1`` to ``.2``...); where it went."""
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            return None
+    except FileNotFoundError:
+        return None
+    n = 1
+    while path.with_name(f"{path.name}.{n}").exists():
+        n += 1
+    for i in range(n, 1, -1):
+        path.with_name(f"{path.name}.{i - 1}").rename(path.with_name(f"{path.name}.{i}"))
+    moved = path.with_name(f"{path.name}.1")
+    path.rename(moved)
+    return moved
+
+
 class TlogWriter:
-    """Append-only .tlog writer (buffered; :meth:`flush` at least once a second)."""
+    """.tlog writer of one run (buffered; :meth:`flush` at least once a second); a previous run's file
+    at ``path`` is rotated (``rotated``: where it went)."""
 
     def __init__(self, path: str | Path, clock: Any = time.time) -> None:
+        self.rotated = rotate_existing(path)
         self._file: IO[bytes] = open(path, "ab")  # noqa: SIM115 - closed by close()
         self._clock = clock
         self.packets = 0
@@ -63,9 +87,11 @@ def jsonable(value: Any) -> Any:
 
 
 class RunLog:
-    """JSON Lines run log: one ``meta`` line, then ``tick`` and ``event`` lines."""
+    """JSON Lines run log of one run: one ``meta`` line, then ``tick`` and ``event`` lines; a previous
+    run's file at ``path`` is rotated (``rotated``: where it went)."""
 
     def __init__(self, path: str | Path) -> None:
+        self.rotated = rotate_existing(path)
         self._file: IO[str] = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
         self.lines = 0
 

@@ -3,13 +3,20 @@
 Both implement :class:`DatagramTransport`: ``send_to`` never blocks, ``receive`` awaits the next
 datagram. Inbound datagrams wait in a bounded queue; when it is full the oldest is dropped and counted,
 so a slow consumer sees fresh data rather than stale backlog.
+
+The UDP socket's kernel receive buffer is sized for bursts (``SO_RCVBUF``; Linux caps the request at
+``net.core.rmem_max`` and the granted size is in the statistics), and datagrams the kernel dropped
+because that buffer was full are counted from ``/proc/net/udp`` (the ``drops`` column of the socket's
+inode) by :meth:`UdpTransport.poll_kernel_stats`: call it periodically (it reads one small file).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import random
+import socket
 from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
@@ -31,6 +38,8 @@ __all__ = [
 Address = tuple[str, int]
 
 DEFAULT_QUEUE_DATAGRAMS = 4096
+#: SO_RCVBUF asked for by default: ~4 s of a 20 000 datagram/s burst of 50-byte messages.
+DEFAULT_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 
 
 def parse_address(text: str) -> Address:
@@ -61,6 +70,10 @@ class TransportStats:
     datagrams_out: int = 0
     dropped_queue_full: int = 0
     send_errors: int = 0
+    #: datagrams the kernel dropped because the socket's receive buffer was full (UDP on Linux).
+    kernel_drops: int = 0
+    #: the socket receive buffer the kernel granted [bytes] (0: not a kernel socket).
+    receive_buffer_bytes: int = 0
 
 
 class DatagramTransport(Protocol):
@@ -74,6 +87,9 @@ class DatagramTransport(Protocol):
     def send_to(self, data: bytes, destination: Address) -> None: ...
 
     async def receive(self) -> Datagram: ...
+
+    def poll_kernel_stats(self) -> None:
+        """Refresh counters kept by the operating system (``stats.kernel_drops``)."""
 
     def close(self) -> None: ...
 
@@ -144,9 +160,17 @@ class UdpTransport:
         self._transport = transport
         self._inbox = inbox
         self.stats = stats
+        self._inode: int | None = None
 
     @classmethod
-    async def open(cls, bind: Address, *, queue_datagrams: int = DEFAULT_QUEUE_DATAGRAMS) -> UdpTransport:
+    async def open(
+        cls,
+        bind: Address,
+        *,
+        queue_datagrams: int = DEFAULT_QUEUE_DATAGRAMS,
+        receive_buffer_bytes: int = DEFAULT_RECEIVE_BUFFER_BYTES,
+    ) -> UdpTransport:
+        """Bind a UDP socket; ``receive_buffer_bytes`` 0 keeps the system's default SO_RCVBUF."""
         stats = TransportStats()
         inbox = _Inbox(queue_datagrams, stats)
         loop = asyncio.get_running_loop()
@@ -156,7 +180,16 @@ class UdpTransport:
             )
         except OSError as exc:
             raise AddressError(f"cannot bind UDP {bind[0]}:{bind[1]}: {exc.strerror or exc}") from exc
-        return cls(transport, inbox, stats)
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            if receive_buffer_bytes > 0:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+            # Linux reports twice the usable size (the bookkeeping overhead it reserves)
+            stats.receive_buffer_bytes = int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+        udp = cls(transport, inbox, stats)
+        udp._inode = os.fstat(sock.fileno()).st_ino if sock is not None else None
+        return udp
 
     @property
     def local_address(self) -> Address:
@@ -175,9 +208,31 @@ class UdpTransport:
     async def receive(self) -> Datagram:
         return await self._inbox.get()
 
+    def poll_kernel_stats(self) -> None:
+        """``stats.kernel_drops`` from /proc/net/udp{,6} (left unchanged where that is unavailable)."""
+        drops = kernel_udp_drops(self._inode) if self._inode is not None else None
+        if drops is not None:
+            self.stats.kernel_drops = drops
+
     def close(self) -> None:
         self._transport.close()
         self._inbox.close()
+
+
+def kernel_udp_drops(inode: int) -> int | None:
+    """The kernel's ``drops`` counter of the UDP socket with this inode (Linux), None if not found."""
+    wanted = str(inode)
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(table, encoding="ascii") as f:
+                next(f, None)
+                for line in f:
+                    fields = line.split()
+                    if len(fields) >= 13 and fields[9] == wanted:
+                        return int(fields[-1])
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 class MemoryNetwork:
@@ -242,6 +297,9 @@ class MemoryTransport:
 
     async def receive(self) -> Datagram:
         return await self._inbox.get()
+
+    def poll_kernel_stats(self) -> None:
+        """Nothing to refresh: the in-memory network has no kernel."""
 
     def close(self) -> None:
         with contextlib.suppress(KeyError):
