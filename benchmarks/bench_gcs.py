@@ -8,11 +8,18 @@
     GLOBAL_POSITION_INT stream at 50 Hz each (SET_MESSAGE_INTERVAL from the daemon), emulator in real
     time; CPU seconds of the daemon process (and, separately, of its planner worker) from
     /proc/<pid>/stat over the wall time (target < 25 % of one core).
+(c) memory (``--memory``): the daemon in this process (standoff planner, thread worker, run log and
+    tlog on disk) against two scripted aircraft over loopback UDP in lockstep (each tick's telemetry
+    waits for the daemon's record of the previous tick); VmRSS after 1 000 ticks and after
+    ``--memory-ticks`` (20 000; target: within 5 MB), then ``--senders`` (35 000) datagrams each from its
+    own source port (unknown systems and forged sysid-1 camera packets): VmRSS before, just after and
+    after 1 000 more ticks (target: no lasting growth).
 
 Usage::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_gcs.py [--planner standoff|minmax] [--seconds 60]
         [--cpu-seconds 30] [--worker process|thread] [--skip-latency] [--skip-cpu]
+        [--memory [--memory-ticks 20000] [--senders 35000]]
 
 The machine is shared: the load average and the core count are printed with the figures.
 """
@@ -35,8 +42,12 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import gc
+import math
+
 from gcs.config import GcsConfig
 from gcs.daemon import Daemon
+from mavlink_io import MavlinkCodec, UdpTransport, dialect
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -234,6 +245,145 @@ def cpu(planner: str, seconds: float) -> None:
     )
 
 
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS")
+
+
+class LockstepAircraft:
+    """A scripted ArduPlane-like aircraft for the memory benchmark: answers COMMAND_LONG, switches mode
+    on DO_SET_MODE, flies a circle, and reports a camera detection of a fixed target each tick."""
+
+    ORIGIN = (35.7185, -120.7623, 250.0)
+
+    def __init__(self, sysid: int, gcs: tuple[str, int]) -> None:
+        self.sysid = sysid
+        self.gcs = gcs
+        self.codec = MavlinkCodec(sysid, 1)
+        self.mode = 10
+        self.transport: UdpTransport | None = None
+
+    async def open(self) -> None:
+        self.transport = await UdpTransport.open(("127.0.0.1", 0))
+
+    def send(self, msg: object, component: int = 1) -> None:
+        assert self.transport is not None
+        self.transport.send_to(self.codec.pack(msg, source_component=component), self.gcs)
+
+    async def serve(self) -> None:
+        assert self.transport is not None
+        while True:
+            dg = await self.transport.receive()
+            for msg in self.codec.parse(dg.data, dg.source):
+                if msg.get_type() == "COMMAND_LONG" and msg.target_system == self.sysid:
+                    if msg.command == dialect.MAV_CMD_DO_SET_MODE:
+                        self.mode = int(msg.param2)
+                    self.send(dialect.MAVLink_command_ack_message(msg.command, dialect.MAV_RESULT_ACCEPTED))
+
+    def emit(self, k: int) -> None:
+        lat0, lon0, alt0 = self.ORIGIN
+        angle = 0.1 * k + self.sysid
+        east, north = 100.0 * math.cos(angle), 100.0 * math.sin(angle)
+        lat = lat0 + north / 111_111.0
+        lon = lon0 + east / (111_111.0 * math.cos(math.radians(lat0)))
+        t_ms = k * 1000
+        self.send(dialect.MAVLink_heartbeat_message(1, 3, 129 | 1, self.mode, 4, 3))
+        if k % 10 == 0:
+            self.send(dialect.MAVLink_home_position_message(
+                int(lat0 * 1e7), int(lon0 * 1e7), int(alt0 * 1e3), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+        yaw = math.remainder(angle + math.pi / 2.0, 2.0 * math.pi)
+        self.send(dialect.MAVLink_attitude_message(t_ms, 0.2, 0.0, yaw, 0, 0, 0))
+        self.send(dialect.MAVLink_global_position_int_message(
+            t_ms, int(lat * 1e7), int(lon * 1e7), int((alt0 + 40) * 1e3), 40_000, 1500, 0, 0, 0))
+        nan = float("nan")
+        self.send(dialect.MAVLink_camera_tracking_geo_status_message(
+            dialect.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, int(lat0 * 1e7), int(lon0 * 1e7), alt0,
+            nan, nan, nan, nan, nan, nan, 50.0, nan, nan), component=100)
+
+
+async def memory(ticks: int, senders: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        config = GcsConfig().with_overrides({
+            "link": {"listen": ("127.0.0.1:0",), "request_streams": False},
+            "planner": {"kind": "standoff", "worker": "thread", "altitudes_m": (40.0, 40.0)},
+            "engagement": {"tick_wait_s": 1.0, "detection_wait_s": 0.0},
+            "recorder": {"run_log": str(Path(tmp) / "run.jsonl"), "tlog": str(Path(tmp) / "run.tlog")},
+        })
+        daemon = Daemon(config)
+        records = daemon.subscribe_ticks()
+        task = asyncio.create_task(daemon.run(), name="daemon")
+        async with asyncio.timeout(120):
+            await daemon.planner_ready.wait()
+        gcs = daemon.local_addresses[0]
+        aircraft = [LockstepAircraft(s, gcs) for s in (1, 2)]
+        servers = []
+        for a in aircraft:
+            await a.open()
+            servers.append(asyncio.create_task(a.serve(), name=f"aircraft-{a.sysid}"))
+        k = 0
+        commanded = 0
+
+        async def run_ticks(n: int) -> None:
+            nonlocal k, commanded
+            for _ in range(n):
+                for a in aircraft:
+                    a.emit(k)
+                async with asyncio.timeout(30):
+                    while True:  # lockstep: the daemon's record of this tick before the next
+                        rec = await records.get()
+                        if rec["k"] >= k:
+                            break
+                commanded += rec["commanded_sysids"] == [1, 2]
+                k += 1
+
+        wall0 = time.monotonic()
+        await run_ticks(1000)
+        gc.collect()
+        rss_1000 = rss_mb()
+        await run_ticks(ticks - 1000)
+        gc.collect()
+        rss_end = rss_mb()
+        wall = time.monotonic() - wall0
+        print(f"(c) memory, lockstep, 2 aircraft, planner=standoff: {ticks} ticks in {wall:.0f} s wall, "
+              f"{commanded} commanded")
+        print(f"    VmRSS after 1000 ticks {rss_1000:.1f} MB, after {ticks} ticks {rss_end:.1f} MB: "
+              f"{rss_end - rss_1000:+.2f} MB (target within 5 MB)")
+        forged = MavlinkCodec(1, 100).pack(dialect.MAVLink_heartbeat_message(30, 8, 0, 0, 4, 3))
+        unknown = MavlinkCodec(77, 1).pack(dialect.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3))
+        rss_before = rss_mb()
+        t0 = time.monotonic()
+        for i in range(senders):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                sock.sendto(forged if i % 2 else unknown, gcs)
+            if i % 500 == 0:
+                await asyncio.sleep(0)  # let the daemon read
+        await asyncio.sleep(1.0)
+        gc.collect()
+        rss_after = rss_mb()
+        flood_s = time.monotonic() - t0
+        await asyncio.sleep(max(0.0, config.link.link_timeout_s + 1.0 - flood_s))  # conflicts expire
+        await run_ticks(1000)
+        gc.collect()
+        rss_later = rss_mb()
+        stats = daemon.stats()
+        print(f"    {senders} senders (each its own source port) in {flood_s:.1f} s: VmRSS "
+              f"{rss_before:.1f} MB before, {rss_after:.1f} MB just after ({rss_after - rss_before:+.2f}), {rss_later:.1f} MB "
+              f"after 1000 more ticks ({rss_later - rss_before:+.2f})")
+        routes = stats["link"]["routes"]
+        print(f"    datagrams in {stats['transports'][0]['datagrams_in']}, kernel drops "
+              f"{stats['transports'][0]['kernel_drops']}, route conflicts {routes['conflicts']}, tick records kept {len(daemon.tick_records)}, events kept {len(daemon.events)}")
+        for t in servers:
+            t.cancel()
+        for a in aircraft:
+            assert a.transport is not None
+            a.transport.close()
+        daemon.request_stop()
+        async with asyncio.timeout(30):
+            await task
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--planner", default="standoff", choices=["standoff", "minmax"])
@@ -242,8 +392,15 @@ def main() -> None:
     ap.add_argument("--cpu-seconds", type=float, default=30.0, help="wall seconds of the CPU measurement")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-cpu", action="store_true")
+    ap.add_argument("--memory", action="store_true", help="run (c) memory (alone: skips (a) and (b))")
+    ap.add_argument("--memory-ticks", type=int, default=20_000)
+    ap.add_argument("--senders", type=int, default=35_000)
     args = ap.parse_args()
     print(f"machine: {machine()}")
+    if args.memory:
+        asyncio.run(memory(args.memory_ticks, args.senders))
+        print(f"machine after: {machine()}")
+        return
     if not args.skip_latency:
         asyncio.run(latency(args.planner, args.worker, args.seconds))
     if not args.skip_cpu:

@@ -6,6 +6,8 @@ Tasks (all named): ``rx-<i>`` per endpoint, ``gcs-heartbeat``, ``link-monitor``,
 ``stop-watch``, and short-lived ``streams-<sysid>`` / ``take-control-<sysid>`` / ``release-<sysid>``.
 SIGINT/SIGTERM (or :meth:`Daemon.request_stop`) stop the setpoints first, then cancel the tasks,
 flush the logs and close the sockets; the aircraft return to their own loiter when setpoints stop.
+SIGUSR1 / SIGUSR2 are the operator's ``engage`` / ``disengage`` from the command line (as the MQTT
+``command`` topic), e.g. ``kill -USR1 <pid>``.
 
 Time: each aircraft's times are on its own boot clock; :class:`gcs.clock_sync.ClockSync` estimates
 their offsets against the reference timeline (the first configured aircraft's clock), on which ticks
@@ -58,6 +60,8 @@ EndpointOpener = Callable[[Address], Awaitable[DatagramTransport]]
 #: tick and event records kept in memory (Daemon.tick_records, Daemon.events); the run log has all.
 RECENT_TICKS = 100
 RECENT_EVENTS = 1000
+#: operator commands from the command line: ``kill -USR1 <pid>`` engages, ``-USR2`` disengages.
+OPERATOR_SIGNALS = {signal.SIGUSR1: "engage", signal.SIGUSR2: "disengage"}
 #: events held until the run log's meta line (the first tick); beyond, the oldest are dropped.
 EARLY_EVENTS = 1000
 
@@ -244,6 +248,8 @@ class Daemon:
         if install_signal_handlers:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, self.request_stop)
+            for sig, command in OPERATOR_SIGNALS.items():
+                loop.add_signal_handler(sig, self.operator_command, command)
         self._event(
             Event("info", "daemon started", {"listen": [f"{h}:{p}" for h, p in self.local_addresses]})
         )
@@ -270,7 +276,7 @@ class Daemon:
                 self._clock_timer = None
             self._shutdown_io()
             if install_signal_handlers:
-                for sig in (signal.SIGINT, signal.SIGTERM):
+                for sig in (signal.SIGINT, signal.SIGTERM, *OPERATOR_SIGNALS):
                     loop.remove_signal_handler(sig)
 
     async def _prebuild(self) -> None:

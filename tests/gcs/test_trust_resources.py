@@ -181,3 +181,31 @@ async def test_a_restart_with_the_same_log_paths_starts_new_files(tmp_path: Path
         assert len(read_run_log(path).ticks.k) == len(ks)  # experiments read each run on its own
     assert tlog.with_name("run.tlog.1").stat().st_size > 0
     assert any(r.get("what") == "previous run's log rotated" for r in read_jsonl_lines(run_log))
+
+
+async def test_operator_engage_and_disengage_from_the_command_line_by_signal() -> None:
+    config = GcsConfig().with_overrides({
+        "link": {"listen": (f"{LOOPBACK}:0",)},
+        "engagement": {"auto_engage": False},
+        "planner": {"worker": "thread"},
+    })
+    daemon = Daemon(config, planner_factory=lambda spec: FakePlanner(2))
+    events = daemon.subscribe_events()
+    task = asyncio.create_task(daemon.run(install_signal_handlers=True), name="daemon")
+    seen = []
+    try:
+        async with asyncio.timeout(20):
+            await daemon.ready.wait()
+            for sig, what in ((signal.SIGUSR1, "operator engage"), (signal.SIGUSR2, "operator disengage")):
+                os.kill(os.getpid(), sig)
+                while True:
+                    ev = await events.get()
+                    if ev["what"] == what:
+                        seen.append(what)
+                        break
+    finally:
+        daemon.request_stop()
+        async with asyncio.timeout(10):
+            await task
+    assert seen == ["operator engage", "operator disengage"]
+    assert not daemon.core.operator_engage
