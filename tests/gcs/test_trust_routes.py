@@ -8,6 +8,7 @@ import pytest
 from gcs_testkit import GUIDED, LOITER
 from trust_kit import Attacker, UdpHarness, free_udp_port
 
+from gcs.mqtt import MqttStats
 from mavlink_io import SigningConfig, dialect, signing_key_from_passphrase
 
 pytestmark = pytest.mark.timeout(120)
@@ -113,11 +114,24 @@ async def test_unsigned_and_wrong_key_hijack_refused_under_signing() -> None:
     attacker.close()
 
 
+class MqttRecorder:
+    """Stands in for the MQTT bridge: records what the daemon publishes."""
+
+    def __init__(self) -> None:
+        self.stats = MqttStats()
+        self.published: list[tuple[str, dict[str, object]]] = []
+
+    def publish(self, topic: str, payload: dict[str, object], retain: bool = False) -> None:
+        self.published.append((topic, payload))
+
+
 async def test_unsigned_hijack_is_a_conflict_that_stops_commanding_until_it_ends() -> None:
     """Before: one HEARTBEAT from a new address took the route; spoofed telemetry moved the state."""
     attacker = Attacker()
+    mqtt = MqttRecorder()
     async with UdpHarness() as h:
         await h.engage()
+        h.daemon.mqtt = mqtt  # type: ignore[assignment]
         a1 = h.aircraft[1]
         route = h.daemon.link.routes[1]  # type: ignore[union-attr]
         east_before = h.daemon.vehicles[1].position
@@ -135,7 +149,8 @@ async def test_unsigned_hijack_is_a_conflict_that_stops_commanding_until_it_ends
             f"conflicting sources for sysid 1: {route.address[0]}:{route.address[1]}, "
             f"{attacker.address[0]}:{attacker.address[1]}"
         )
-        assert ev[0]["level"] == "warning"  # hence also on MQTT events
+        assert ev[0]["level"] == "warning"
+        assert ev[0]["what"] in [p["what"] for t, p in mqtt.published if t == "events"]
         # not commanded while conflicting; nothing to the attacker; the spoofed state never applied
         assert all(1 not in r["commanded_sysids"] for r in records[1:])
         assert len(a1.setpoints) <= sent_before + 2  # at most what was in flight
