@@ -113,7 +113,8 @@ class MavlinkCodec:
         source_component: component id of this side (e.g. 190 for a GCS, 1 for an autopilot).
         signing: optional signing configuration for both directions.
         on_rejected: called with the peer key whenever a packet is dropped (for logging).
-        signing_clock: our signing timestamp source for incoming checks (default: the wall clock).
+        signing_clock: our signing timestamp source (default: the wall clock): outgoing timestamps
+            never fall behind it, and incoming new streams are judged against it.
     """
 
     def __init__(
@@ -134,6 +135,7 @@ class MavlinkCodec:
         self._on_rejected = on_rejected
         self._sink = _ByteSink()
         self._packers: dict[int, Any] = {}
+        self._signing_clock = signing_clock
         self.verifier = (
             SigningVerifier(signing.secret_key, clock=signing_clock) if signing is not None else None
         )
@@ -168,6 +170,10 @@ class MavlinkCodec:
         e.g. a vehicle's camera component 100), signing it when configured."""
         component = self.source_component if source_component is None else source_component
         mav = self._packer(component)
+        if self.signing is not None:
+            # the spec's timestamp follows the clock: pymavlink only adds 1 per packet, so a long run
+            # would fall behind and a freshly started peer would refuse it as a stale new stream
+            mav.signing.timestamp = max(mav.signing.timestamp, self._signing_clock())
         self._sink.chunks.clear()
         mav.send(message)
         data = b"".join(self._sink.chunks)

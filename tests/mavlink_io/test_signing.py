@@ -17,7 +17,9 @@ def heartbeat(mode: int = 15) -> dialect.MAVLink_heartbeat_message:
 
 
 def aircraft(link_id: int = 0, start: int = NOW, key: bytes = KEY) -> MavlinkCodec:
-    return MavlinkCodec(1, 1, signing=SigningConfig(key, link_id=link_id, initial_timestamp=start))
+    return MavlinkCodec(
+        1, 1, signing=SigningConfig(key, link_id=link_id, initial_timestamp=start), signing_clock=lambda: 0
+    )
 
 
 def gcs(accept_unsigned: bool = False) -> MavlinkCodec:
@@ -102,7 +104,9 @@ def test_accept_unsigned_still_refuses_bad_and_replayed_signatures() -> None:
 def test_verifier_stream_table_is_bounded() -> None:
     verifier = SigningVerifier(KEY, clock=lambda: NOW, max_streams=8)
     for sysid in range(1, 30):
-        packet = MavlinkCodec(sysid, 1, signing=SigningConfig(KEY, initial_timestamp=NOW)).pack(heartbeat())
+        cfg = SigningConfig(KEY, initial_timestamp=NOW)
+        signer = MavlinkCodec(sysid, 1, signing=cfg, signing_clock=lambda: 0)
+        packet = signer.pack(heartbeat())
         assert verifier.verify(packet)[0] is SignatureVerdict.VALID
     assert verifier.stream_count == 8
     assert verifier.stats.streams_forgotten == 21
@@ -125,3 +129,17 @@ def test_two_thousand_senders_leave_no_state() -> None:
         tracemalloc.stop()
     assert daemon.stats.messages_in == 3_000
     assert grown < 100_000, grown
+
+
+def test_outgoing_timestamps_follow_the_clock() -> None:
+    """pymavlink adds 1 (10 us) per packet: after a long run a restarted peer would see our stream as
+    a new stream more than a minute old and refuse it."""
+    now = [NOW]
+    cfg = SigningConfig(KEY, initial_timestamp=NOW)
+    signer = MavlinkCodec(1, 1, signing=cfg, signing_clock=lambda: now[0])
+    signer.pack(heartbeat())
+    now[0] += 10 * NEW_STREAM_WINDOW  # ten minutes later
+    packet = signer.pack(heartbeat())
+    assert int.from_bytes(packet[-12:-6], "little") == now[0]
+    fresh_peer = MavlinkCodec(255, 190, signing=SigningConfig(KEY), signing_clock=lambda: now[0])
+    assert fresh_peer.parse(packet, "x")
