@@ -5,7 +5,8 @@ address. The attacker is a separate socket."""
 from __future__ import annotations
 
 import pytest
-from gcs_testkit import GUIDED, LOITER
+from gcs_testkit import GUIDED, LOITER, geodetic
+from test_daemon_memory import TARGET
 from trust_kit import Attacker, UdpHarness, free_udp_port
 
 from gcs.mqtt import MqttStats
@@ -142,6 +143,11 @@ async def test_unsigned_hijack_is_a_conflict_that_stops_commanding_until_it_ends
             attacker.send_as(1, heartbeat(LOITER), h.gcs)
             attacker.send_as(1, dialect.MAVLink_global_position_int_message(
                 (h.k + 5) * 1000, 0, 0, 0, 0, 0, 0, 0, 0), h.gcs)
+            lat, lon, _ = geodetic(520.0, 10.0, 0.0)  # a detection 500 m off, "from" aircraft 1's camera
+            nan = float("nan")
+            attacker.send_as(1, dialect.MAVLink_camera_tracking_geo_status_message(
+                dialect.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, int(lat * 1e7), int(lon * 1e7), 250.0,
+                nan, nan, nan, nan, nan, nan, 50.0, nan, nan), h.gcs, compid=100)
             records.append(await h.tick())
         ev = events_named(h, "conflicting sources for sysid 1")
         assert len(ev) == 1
@@ -157,6 +163,9 @@ async def test_unsigned_hijack_is_a_conflict_that_stops_commanding_until_it_ends
         assert h.daemon.link.routes[1] == route  # type: ignore[union-attr]
         assert h.daemon.core.authority[1].value == "controlled"
         assert h.daemon.vehicles[1].heartbeat.custom_mode == GUIDED  # type: ignore[union-attr]
+        assert h.daemon.vehicles[1].position.time_boot_ms < h.k * 1000  # type: ignore[union-attr]
+        for r in records:
+            assert r["fused_target_en_m"] == pytest.approx(TARGET, abs=1.0)
         assert setpoints_to(attacker.received()) == 0
         # the attacker stops: after link_timeout_s of its silence the conflict ends, commanding resumes
         await h.wait_for(lambda: not h.daemon.link.route_conflicted(1))  # type: ignore[union-attr]
