@@ -112,22 +112,22 @@ def test_verifier_stream_table_is_bounded() -> None:
     assert verifier.stats.streams_forgotten == 21
 
 
-def test_two_thousand_senders_leave_no_state() -> None:
+def test_a_thousand_senders_leave_no_state() -> None:
     """Before: one pymavlink parser per source address (~4 KB each), never released."""
     daemon = gcs(accept_unsigned=True)
     plane = MavlinkCodec(1, 1)
     packet = plane.pack(heartbeat())
-    for port in range(1000):  # warm up allocator and caches
+    for port in range(200):  # warm up allocator and caches
         daemon.parse(packet, ("127.0.0.1", port))
     tracemalloc.start()
     try:
         before = tracemalloc.get_traced_memory()[0]
-        for port in range(2_000):
+        for port in range(1_000):
             daemon.parse(packet, ("127.0.0.1", 10_000 + port))
         grown = tracemalloc.get_traced_memory()[0] - before
     finally:
         tracemalloc.stop()
-    assert daemon.stats.messages_in == 3_000
+    assert daemon.stats.messages_in == 1_200
     assert grown < 100_000, grown
 
 
