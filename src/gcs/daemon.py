@@ -6,6 +6,8 @@ Tasks (all named): ``rx-<i>`` per endpoint, ``gcs-heartbeat``, ``link-monitor``,
 ``stop-watch``, and short-lived ``streams-<sysid>`` / ``take-control-<sysid>`` / ``release-<sysid>``.
 SIGINT/SIGTERM (or :meth:`Daemon.request_stop`) stop the setpoints first, then cancel the tasks,
 flush the logs and close the sockets; the aircraft return to their own loiter when setpoints stop.
+SIGUSR1 / SIGUSR2 are the operator's ``engage`` / ``disengage`` from the command line (as the MQTT
+``command`` topic), e.g. ``kill -USR1 <pid>``.
 
 Time: each aircraft's times are on its own boot clock; :class:`gcs.clock_sync.ClockSync` estimates
 their offsets against the reference timeline (the first configured aircraft's clock), on which ticks
@@ -16,6 +18,7 @@ setpoint is stamped with its tick's instant on the receiving aircraft's own cloc
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -24,6 +27,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any
 
+from gcs.authority import RouteEvent, RouteTable, pins_from
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
@@ -33,7 +37,7 @@ from gcs.mqtt import MqttBridge
 from gcs.payloads import tick_payloads
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
-from gcs.safety import Authority, safe_roll_command
+from gcs.safety import may_command, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
@@ -56,6 +60,14 @@ __all__ = ["Daemon", "EndpointOpener"]
 log = logging.getLogger("gcs.daemon")
 
 EndpointOpener = Callable[[Address], Awaitable[DatagramTransport]]
+
+#: tick and event records kept in memory (Daemon.tick_records, Daemon.events); the run log has all.
+RECENT_TICKS = 100
+RECENT_EVENTS = 1000
+#: operator commands from the command line: ``kill -USR1 <pid>`` engages, ``-USR2`` disengages.
+OPERATOR_SIGNALS = {signal.SIGUSR1: "engage", signal.SIGUSR2: "disengage"}
+#: events held until the run log's meta line (the first tick); beyond, the oldest are dropped.
+EARLY_EVENTS = 1000
 
 
 async def _open_udp(address: Address) -> DatagramTransport:
@@ -93,7 +105,19 @@ class Daemon:
         self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
         self.worker = PlannerWorker(planner_factory, config.planner.worker)
+        if open_endpoint is _open_udp:  # the configured burst-sized receive buffer
+            rcvbuf = config.link.receive_buffer_bytes
+
+            async def open_udp(address: Address) -> DatagramTransport:
+                return await UdpTransport.open(address, receive_buffer_bytes=rcvbuf)
+
+            open_endpoint = open_udp
         self._open_endpoint = open_endpoint
+        #: per endpoint: (kernel drops last reported, wall time of that report)
+        self._drops_reported: dict[int, tuple[int, float]] = {}
+        #: connect endpoints, and per endpoint (datagrams in, wall time they last changed, warned)
+        self._connect_endpoints: list[int] = []
+        self._peer_heard: dict[int, tuple[int, float, bool]] = {}
         self.link: MavlinkLink | None = None
         self.tlog: TlogWriter | None = None
         self.run_log: RunLog | None = None
@@ -114,10 +138,14 @@ class Daemon:
         self._evasive_started = False
         self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
-        self._early_events: list[dict[str, Any]] = []
+        # bounded: the run log keeps the whole history, memory keeps only the latest records (for
+        # tests and tools; a day at 1 Hz would otherwise hold ~90 000 tick records)
+        self._early_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=EARLY_EVENTS)
         self.ticks_dropped = 0
-        self.events: list[dict[str, Any]] = []
-        self.tick_records: list[dict[str, Any]] = []
+        #: the latest event records (oldest dropped beyond RECENT_EVENTS).
+        self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EVENTS)
+        #: the latest tick records (oldest dropped beyond RECENT_TICKS).
+        self.tick_records: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_TICKS)
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
@@ -150,6 +178,8 @@ class Daemon:
 
     def stats(self) -> dict[str, Any]:
         link = self.link
+        for t in link.endpoints if link else ():
+            t.poll_kernel_stats()
         return {
             "codec": dataclasses.asdict(link.codec.stats) if link else {},
             "link": {k: v for k, v in dataclasses.asdict(link.stats).items() if k != "unknown_systems"}
@@ -203,6 +233,10 @@ class Daemon:
             self.tlog = TlogWriter(cfg.recorder.tlog)
         if cfg.recorder.run_log:
             self.run_log = RunLog(cfg.recorder.run_log)
+        for log_file in (self.tlog, self.run_log):
+            if log_file is not None and log_file.rotated is not None:
+                self._event(Event("info", "previous run's log rotated", {"to": str(log_file.rotated)}))
+        self._connect_endpoints = [i for i, _ in peers]
         known = (*self.sysids, cfg.engagement.target_sysid)
         self.link = MavlinkLink(
             endpoints,
@@ -211,6 +245,8 @@ class Daemon:
             self._on_message,
             connect_peers=peers,
             on_packet=self.tlog.write if self.tlog else None,
+            route_table=RouteTable(cfg.link.link_timeout_s, pins_from(cfg.link.pinned_addresses)),
+            on_route_event=self._on_route_event,
         )
         if cfg.mqtt.enabled:
             self.mqtt = MqttBridge(cfg.mqtt, self._on_mqtt_detection, self.operator_command)
@@ -227,6 +263,8 @@ class Daemon:
         if install_signal_handlers:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, self.request_stop)
+            for sig, command in OPERATOR_SIGNALS.items():
+                loop.add_signal_handler(sig, self.operator_command, command)
         self._event(
             Event("info", "daemon started", {"listen": [f"{h}:{p}" for h, p in self.local_addresses]})
         )
@@ -257,7 +295,7 @@ class Daemon:
             if self.web is not None:
                 await self.web.close()
             if install_signal_handlers:
-                for sig in (signal.SIGINT, signal.SIGTERM):
+                for sig in (signal.SIGINT, signal.SIGTERM, *OPERATOR_SIGNALS):
                     loop.remove_signal_handler(sig)
 
     async def _prebuild(self) -> None:
@@ -346,8 +384,6 @@ class Daemon:
         self.events.append(record)
         for q in self._event_listeners:
             q.put_nowait(record)
-        if len(self.events) > 10_000:
-            del self.events[:1000]
         level = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}.get(
             ev.level, logging.INFO
         )
@@ -359,6 +395,9 @@ class Daemon:
                 self._early_events.append(record)
         if self.mqtt is not None and ev.level != "info":
             self.mqtt.publish("events", record)
+
+    def _on_route_event(self, ev: RouteEvent) -> None:
+        self._event(Event(ev.level, ev.what, dict(ev.extra)))
 
     def _on_rejected(self, peer: Any, reason: str) -> None:
         log.debug("dropped datagram from %s: %s", peer, reason)
@@ -406,12 +445,21 @@ class Daemon:
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
             new, before = (vs.attitude, old.attitude) if kind == "ATTITUDE" else (vs.position, old.position)
             if new is not None and new is not before:  # accepted (not a rejected or out-of-order copy)
+                boots = self.clocks.reboots(sysid)
                 self._clock_events(self.clocks.observe_telemetry(sysid, new.time_boot_ms, now))
+                if self.clocks.reboots(sysid) != boots:
+                    self._new_boot_session(sysid)
             self._on_telemetry(sysid, vs, now)
         elif kind == "SYSTEM_TIME" and component == 1:
             self._clock_events(
                 self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
             )
+
+    def _new_boot_session(self, sysid: int) -> None:
+        """Execute the core's decision on a rebooted aircraft: stop its setpoints at once."""
+        self.streamer.stop(sysid)
+        for ev in self.core.on_new_boot_session(sysid):
+            self._event(ev)
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
         t = vs.time_boot_ms
@@ -501,6 +549,10 @@ class Daemon:
         while True:
             await asyncio.sleep(0.5)
             now = time.monotonic()
+            if self.link is not None:
+                self.link.expire_routes()
+                self._report_kernel_drops(now)
+                self._watch_connect_peers(now, timeout)
             for s, vs in self.vehicles.items():
                 up = vs.connected(now, timeout)
                 if self._connected[s] and not up:
@@ -526,6 +578,44 @@ class Daemon:
                     },
                     retain=True,
                 )
+
+    def _watch_connect_peers(self, now: float, timeout_s: float) -> None:
+        """A warning event when a ``connect`` peer has sent nothing for ``link_timeout_s`` (once per
+        silence; an info event when it answers again)."""
+        assert self.link is not None
+        for i in self._connect_endpoints:
+            t = self.link.endpoints[i]
+            count = t.stats.datagrams_in
+            last_count, since, warned = self._peer_heard.setdefault(i, (count, now, False))
+            peer = next(f"{h}:{p}" for e, (h, p) in self.link.connect_peers if e == i)
+            if count != last_count:
+                if warned:
+                    self._event(Event("info", "connect peer answering", {"peer": peer}))
+                self._peer_heard[i] = (count, now, False)
+            elif not warned and now - since > timeout_s:
+                self._peer_heard[i] = (count, since, True)
+                self._event(Event(
+                    "warning",
+                    f"connect peer {peer} silent for more than link_timeout_s ({timeout_s:g} s)",
+                    {"peer": peer, "silence_s": now - since},
+                ))
+
+    def _report_kernel_drops(self, now: float, every_s: float = 10.0) -> None:
+        """Refresh the kernel's drop counters; a warning event when they grew (at most every 10 s)."""
+        assert self.link is not None
+        for i, t in enumerate(self.link.endpoints):
+            t.poll_kernel_stats()
+            drops = t.stats.kernel_drops
+            reported, at = self._drops_reported.get(i, (0, -float("inf")))
+            if drops > reported and now - at >= every_s:
+                self._drops_reported[i] = (drops, now)
+                host, port = t.local_address
+                self._event(Event(
+                    "warning",
+                    "kernel dropped datagrams: socket receive buffer full",
+                    {"endpoint": f"{host}:{port}", "dropped": drops - reported, "total": drops,
+                     "receive_buffer_bytes": t.stats.receive_buffer_bytes},
+                ))
 
     # -- ticks -----------------------------------------------------------------------------------
     async def _wait_detections(self, t_ms: int) -> None:
@@ -571,6 +661,8 @@ class Daemon:
                 except PlannerWorkerError as exc:
                     self._event(Event("error", "planner worker error", {"error": str(exc)}))
                     result = PlanResult(PlanStatus.FAILED, None)
+            if self.link is not None:
+                self.core.route_conflicts = self.link.route_table.conflicted_sysids(time.monotonic())
             actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
             actions.record["tick_trigger"] = trigger
             self._execute(actions, t_ms, trigger_wall)
@@ -633,8 +725,6 @@ class Daemon:
         if self.run_log is not None:
             self.run_log.write(record)
         self.tick_records.append(record)
-        if len(self.tick_records) > 100_000:
-            del self.tick_records[:10_000]
         for q in self._tick_listeners:
             q.put_nowait(record)
         if self.mqtt is not None:
@@ -643,14 +733,12 @@ class Daemon:
 
     # -- outbound --------------------------------------------------------------------------------
     def _may_command(self, sysid: int) -> bool:
-        auth = self.core.authority.get(sysid)
-        vs = self.vehicles[sysid]
-        if auth is Authority.REQUESTING and self.core.profile.needs_prestream:
-            return True
-        return (
-            auth is Authority.CONTROLLED
-            and vs.heartbeat is not None
-            and self.core.profile.in_control_mode(vs.heartbeat.custom_mode)
+        hb = self.vehicles[sysid].heartbeat
+        return may_command(
+            self.core.authority.get(sysid),
+            hb is not None and self.core.profile.in_control_mode(hb.custom_mode),
+            self.core.profile.needs_prestream,
+            self.link is not None and self.link.route_conflicted(sysid),
         )
 
     def _send_setpoint(self, sysid: int, roll_mav_rad: float, stamp_ms: int) -> bool:
