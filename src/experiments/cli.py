@@ -28,7 +28,7 @@ from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
 from gcs.config import PlannerConfig
 from planner.blas import use_single_thread_blas
-from planner.params import MHE_RESIDUAL_WEIGHTS
+from planner.params import FIRST_ORDER_POLICIES, MHE_RESIDUAL_WEIGHTS, RESTART_RULES
 
 __all__ = ["main", "parse_seeds"]
 
@@ -91,6 +91,13 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                    help="weights of eq. (10)'s measurement residuals (default: the daemon's, "
                         f"{PlannerConfig().mhe_residual_weights}; 'paper' is the plain norm of eq. (10), "
                         "so --lambda-d 10 --mhe-residual-weights paper flies the paper's formulation)")
+    p.add_argument("--first-order-policy", choices=FIRST_ORDER_POLICIES, default=None,
+                   help="a step that is first-order stationary but not a verified local min-max: "
+                        "'fallback' (the daemon's default: fly the previous plan's next input) or 'apply' "
+                        "(stop each attempt there and fly it, the paper's convergence read as first-order)")
+    p.add_argument("--restart-rule", choices=RESTART_RULES, default=None,
+                   help="'daemon' (default: capped attempts, cold and boundary starts, 0.5 s) or 'paper' "
+                        "(140 iterations for every attempt, up to 4 random restarts, T_s of wall time)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -129,6 +136,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
         case_timeout_s=args.case_timeout, jobs=jobs, lambda_d=args.lambda_d,
         mhe_residual_weights=args.mhe_residual_weights,
+        first_order_policy=args.first_order_policy, restart_rule=args.restart_rule,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -149,6 +157,9 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "min-max MHE residual weights": (f"daemon default ({PlannerConfig().mhe_residual_weights})"
                                          if options.mhe_residual_weights is None
                                          else options.mhe_residual_weights),
+        "min-max first-order policy": (options.first_order_policy
+                                       or f"daemon default ({PlannerConfig().first_order_policy})"),
+        "min-max restart rule": options.restart_rule or f"daemon default ({PlannerConfig().restart_rule})",
         "seeds": ", ".join(map(str, options.seeds)),
         "recorded drive": drive,
         "runs": str(n_runs),

@@ -137,6 +137,10 @@ def daemon_config(
         planner["lambda_d"] = options.lambda_d
     if options.mhe_residual_weights is not None:
         planner["mhe_residual_weights"] = options.mhe_residual_weights
+    if options.first_order_policy is not None:
+        planner["first_order_policy"] = options.first_order_policy
+    if options.restart_rule is not None:
+        planner["restart_rule"] = options.restart_rule
     return {
         "link": {"listen": [f"127.0.0.1:{gcs_port}"]},
         "engagement": {

@@ -155,6 +155,9 @@ class RunTicks:
     first_attempt_converged: BoolArray
     latency_s: FloatArray
     n_detections: IntArray
+    #: per tick: the step reached a first-order stationary point (logs without the field: status
+    #: "converged" or "stationary"); empty when built without it
+    first_order_stationary: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -339,6 +342,8 @@ def read_run_log(path: str | Path) -> RunLog:
             cols["attempts"].append(_num(r.get("attempts")))
             cols["solve_time_s"].append(_num(r.get("solve_time_s")))
             cols["first_attempt_converged"].append(bool(r.get("first_attempt_converged", False)))
+            cols["first_order_stationary"].append(bool(r.get(
+                "first_order_stationary", r.get("status") in ("converged", "stationary"))))
             cols["latency_s"].append(_num(r.get("latency_s")))
             cols["n_detections"].append(len(r.get("detections") or []))
         except (KeyError, TypeError, ValueError) as exc:
@@ -360,6 +365,7 @@ def read_run_log(path: str | Path) -> RunLog:
         first_attempt_converged=np.array(cols["first_attempt_converged"], dtype=bool),
         latency_s=np.array(cols["latency_s"], dtype=np.float64),
         n_detections=np.array(cols["n_detections"], dtype=np.int64),
+        first_order_stationary=np.array(cols["first_order_stationary"], dtype=bool),
     )
     return RunLog(
         meta=meta,

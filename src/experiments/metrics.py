@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: Table 1 weights of eq. (9).
 BETA1 = 0.04
@@ -144,6 +145,10 @@ class ComputeMetrics:
     converge_pct: float
     planned_steps: int
     converged_steps: int
+    #: % of planned steps that reached a first-order stationary point (KKT residuals within
+    #: tolerance, whatever the curvature) within T_s; ``converge_pct`` is the verified local min-max
+    first_order_pct: float = math.nan
+    first_order_steps: int = 0
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
@@ -190,21 +195,30 @@ def tracking_metrics(
 
 
 def compute_metrics(
-    status: Sequence[str], solve_time_s: npt.ArrayLike, sample_period_s: float = 1.0
+    status: Sequence[str], solve_time_s: npt.ArrayLike, sample_period_s: float = 1.0,
+    first_order: npt.ArrayLike | None = None,
 ) -> ComputeMetrics:
-    """Table 2 from the planned steps: min, mean, std [ms] over converged steps and % converged.
+    """Table 2 from the planned steps: min, mean, std [ms] over solved steps and % converged.
 
-    A step counts as converged when its status is "converged" (one of the allowed attempts converged)
-    and its total solve time is below T_s, as in the paper's text under Table 2.
+    A step counts as converged (verified) when its status is "converged" (one of the allowed attempts
+    reached a verified local min-max) and its total solve time is below T_s, as in the paper's text
+    under Table 2; as first-order when ``first_order`` (per step; None: status "converged" or
+    "stationary") holds and its time is below T_s. The times are over the steps whose own solve was
+    flown (status "converged", or "stationary" under the ``apply`` first-order policy).
     """
     times = np.asarray(solve_time_s, dtype=np.float64)
     if len(status) != times.size:
         raise ValueError("status and solve_time_s must have the same length")
     planned = np.array([s not in NOT_PLANNED for s in status], dtype=bool)
-    converged = planned & np.array([s == "converged" for s in status], dtype=bool)
-    converged &= np.isfinite(times) & (times < sample_period_s)
+    in_time = np.isfinite(times) & (times < sample_period_s)
+    converged = planned & np.array([s == "converged" for s in status], dtype=bool) & in_time
+    solved = planned & np.array([s in ("converged", "stationary") for s in status], dtype=bool) & in_time
+    fo = np.asarray(first_order, dtype=bool) if first_order is not None else np.zeros(0, dtype=bool)
+    if fo.shape != times.shape:
+        fo = solved
+    fo = fo & planned & in_time
     n_planned = int(planned.sum())
-    ms = 1000.0 * times[converged]
+    ms = 1000.0 * times[solved]
     nan = math.nan
     return ComputeMetrics(
         min_ms=float(ms.min()) if ms.size else nan,
@@ -213,6 +227,8 @@ def compute_metrics(
         converge_pct=100.0 * int(converged.sum()) / n_planned if n_planned else nan,
         planned_steps=n_planned,
         converged_steps=int(converged.sum()),
+        first_order_pct=100.0 * int(fo.sum()) / n_planned if n_planned else nan,
+        first_order_steps=int(fo.sum()),
     )
 
 
@@ -240,6 +256,7 @@ class AlignedCase:
     tick_solve_time_s: FloatArray
     wind_true_en_mps: FloatArray  # (2,)
     origin_offset_m: float
+    tick_first_order: BoolArray | None = None
 
 
 def _interp(t: FloatArray, tp: FloatArray, fp: FloatArray) -> FloatArray:
@@ -311,6 +328,8 @@ def align(
         tick_solve_time_s=ticks.solve_time_s[in_window],
         wind_true_en_mps=np.array([wind[1], wind[0]], dtype=np.float64),
         origin_offset_m=check.distance_m,
+        tick_first_order=(ticks.first_order_stationary[in_window]
+                          if ticks.first_order_stationary.shape == ticks.t_s.shape else None),
     )
 
 
@@ -325,7 +344,8 @@ def case_metrics(
         beta1,
         beta2,
     )
-    return tracking, compute_metrics(case.tick_status, case.tick_solve_time_s, sample_period_s)
+    return tracking, compute_metrics(case.tick_status, case.tick_solve_time_s, sample_period_s,
+                                     case.tick_first_order)
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,6 +35,7 @@ COMPUTE_LABELS: dict[str, tuple[str, int]] = {
     "mean_ms": ("mean [ms]", 0),
     "std_ms": ("std [ms]", 0),
     "converge_pct": ("% converge", 0),
+    "first_order_pct": ("% first-order", 0),
 }
 
 
@@ -145,13 +146,18 @@ def _compute_table(summaries: Sequence[CaseSummary], paper: PaperTables, planner
     mine = [s for s in summaries if s.planner == planner]
     if not mine:
         return []
-    head = "| Case | " + " | ".join(f"{COMPUTE_LABELS[c][0]} paper | ours" for c in COMPUTE_COLUMNS) + " |"
-    lines = [head, "|---|" + "---:|---:|" * len(COMPUTE_COLUMNS)]
+    # the paper's "% converge" beside both of our criteria: first-order stationary, verified min-max
+    extra = {"converge_pct": " first-order | ours verified"}
+    head = "| Case | " + " | ".join(
+        f"{COMPUTE_LABELS[c][0]} paper | ours" + extra.get(c, "") for c in COMPUTE_COLUMNS) + " |"
+    lines = [head, "|---|" + "---:|---:|" * len(COMPUTE_COLUMNS) + "---:|"]
     for s in mine:
         cells = []
         for c in COMPUTE_COLUMNS:
             digits = COMPUTE_LABELS[c][1]
             cells.append(_fmt(paper.compute_value(s.case.scenario, s.case.wind_speed_mps, c), digits))
+            if c == "converge_pct":
+                cells.append(_fmt_spread(s.compute.get("first_order_pct"), digits))
             cells.append(_fmt_spread(s.compute.get(c), digits))
         lines.append(f"| {s.case.name} | " + " | ".join(cells) + " |")
     return lines
@@ -231,7 +237,10 @@ def report_markdown(
         if table:
             out += ["### Computation (Table 2)", "",
                     "Paper: C on a 2.3 GHz Core i7. Ours: solve time per step as logged by the daemon "
-                    "(Python + CasADi, on a shared 2-core machine).", "", *table, ""]
+                    "(Python + CasADi, on a shared 2-core machine); times over the steps whose own solve "
+                    "was flown. % converge: first-order = KKT residuals within tolerance whatever the "
+                    "curvature, verified = a verified local min-max (no inertia correction left); both "
+                    "within T_s.", "", *table, ""]
     comparison = _comparison_table(summaries)
     if comparison:
         out += ["## Min-max versus standoff (ours; minmax / standoff, the lower in bold)", "",
@@ -300,7 +309,8 @@ def report_json(
             "compute": {
                 k: {"paper": _num(paper.compute_value(c.scenario, c.wind_speed_mps, k))
                     if k in COMPUTE_COLUMNS else None, **_spread_json(s.compute.get(k))}
-                for k in (*COMPUTE_COLUMNS, "planned_steps", "converged_steps")
+                for k in (*COMPUTE_COLUMNS, "first_order_pct", "planned_steps", "converged_steps",
+                          "first_order_steps")
             },
             "runs": [
                 {"seed": o.seed, "folder": str(o.folder), "error": o.error,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from experiments.errors import ScenarioError
 from experiments.paper import SCENARIOS, WIND_SPEEDS_MPS
-from planner.params import MHE_RESIDUAL_WEIGHTS
+from planner.params import FIRST_ORDER_POLICIES, MHE_RESIDUAL_WEIGHTS, RESTART_RULES
 
 __all__ = [
     "AIRFRAMES",
@@ -118,6 +118,8 @@ class RunOptions:
             default, gcs.config.PlannerConfig.lambda_d; Table 1's value is 10).
         mhe_residual_weights: ``paper`` (eq. (10)'s plain norm) or ``noise`` (None: the daemon's
             default, gcs.config.PlannerConfig.mhe_residual_weights, ``noise``).
+        first_order_policy, restart_rule: the daemon's planner options of those names (None: its
+            defaults, ``fallback`` and ``daemon``; ``apply`` and ``paper`` fly the paper's rules).
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
     """
 
@@ -138,6 +140,8 @@ class RunOptions:
     jobs: int = 2
     lambda_d: float | None = None
     mhe_residual_weights: str | None = None
+    first_order_policy: str | None = None
+    restart_rule: str | None = None
     daemon_extra_args: tuple[str, ...] = field(default=())
     emulator_extra_args: tuple[str, ...] = field(default=())
 
@@ -155,6 +159,10 @@ class RunOptions:
         if self.mhe_residual_weights is not None and self.mhe_residual_weights not in MHE_RESIDUAL_WEIGHTS:
             raise ScenarioError(f"unknown mhe_residual_weights {self.mhe_residual_weights!r}; "
                                 f"choose from {', '.join(MHE_RESIDUAL_WEIGHTS)}")
+        if self.first_order_policy not in (None, *FIRST_ORDER_POLICIES):
+            raise ScenarioError(f"unknown first_order_policy {self.first_order_policy!r}")
+        if self.restart_rule not in (None, *RESTART_RULES):
+            raise ScenarioError(f"unknown restart_rule {self.restart_rule!r}")
         if self.case_timeout_s <= 0:
             raise ScenarioError("case_timeout_s must be > 0")
         if self.n_aircraft < 1 or len(self.altitudes_m) != self.n_aircraft:

@@ -21,7 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from gcs.errors import ConfigError
-from planner.params import MHE_RESIDUAL_WEIGHTS
+from planner.params import (
+    DAEMON_LAMBDA_D,
+    DAEMON_LAMBDA_D_ONE_AIRCRAFT,
+    DAEMON_MHE_RESIDUAL_WEIGHTS,
+    FIRST_ORDER_POLICIES,
+    MHE_RESIDUAL_WEIGHTS,
+    RESTART_RULES,
+)
 
 __all__ = [
     "SECTIONS",
@@ -204,6 +211,13 @@ class PlannerConfig:
             with ``paper`` (see planner.params.TrackingParams). ``noise`` needs both sigmas > 0.
         past_horizon, future_horizon: L and K.
         max_iterations, max_attempts, time_budget_s, seed: solver options.
+        first_order_policy: ``fallback`` (default) flies only verified local min-max points and the
+            previous plan's next input otherwise; ``apply`` stops each attempt at its first
+            first-order stationary point and applies it even when it is not verified (the paper's
+            "% converge" read as a first-order test). See planner.params.SolverOptions, docs/SOLVER.md.
+        restart_rule: ``daemon`` (default: capped attempts, cold and boundary starts, time_budget_s)
+            or ``paper`` (140 iterations for every attempt, random restarts, T_s of wall time; for
+            reproducing the paper, not for live flight, where a step may then take up to T_s).
         sigma_position_m, sigma_altitude_m, sigma_euler_deg: geolocation noise of eq. (6).
         worker: ``process`` (a separate process: a crash or a long solve cannot stall the event loop)
             or ``thread``.
@@ -218,16 +232,18 @@ class PlannerConfig:
     beta1: float = 0.04
     beta2: float = 0.002
     lambda_u: float = 5.0
-    lambda_d: float = 55.0
-    lambda_d_one_aircraft: float = 80.0
+    lambda_d: float = DAEMON_LAMBDA_D
+    lambda_d_one_aircraft: float = DAEMON_LAMBDA_D_ONE_AIRCRAFT
     lambda_n: float = 40.0
-    mhe_residual_weights: str = "noise"
+    mhe_residual_weights: str = DAEMON_MHE_RESIDUAL_WEIGHTS
     past_horizon: int = 8
     future_horizon: int = 10
     max_iterations: int = 140
     max_attempts: int = 5
     time_budget_s: float = 0.5
     seed: int = 0
+    first_order_policy: str = "fallback"
+    restart_rule: str = "daemon"
     sigma_position_m: float = 2.5
     sigma_altitude_m: float = 4.0
     sigma_euler_deg: float = 3.0
@@ -241,6 +257,10 @@ class PlannerConfig:
         _check(self.mhe_residual_weights == "paper" or min(self.sigma_position_m, self.sigma_euler_deg) > 0.0,
                'planner.mhe_residual_weights = "noise" weighs residuals by the noise: it needs '
                'sigma_position_m > 0 and sigma_euler_deg > 0 (or set "paper")')
+        _check(self.first_order_policy in FIRST_ORDER_POLICIES,
+               f"planner.first_order_policy must be one of {', '.join(FIRST_ORDER_POLICIES)}")
+        _check(self.restart_rule in RESTART_RULES,
+               f"planner.restart_rule must be one of {', '.join(RESTART_RULES)}")
         _check(self.sample_period_s > 0.0, "planner.sample_period_s must be > 0")
         _check(all(s > 0.0 for s in self.airspeeds_mps), "planner.airspeeds_mps must be > 0")
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")

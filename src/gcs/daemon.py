@@ -594,6 +594,8 @@ class Daemon:
         if actions.evasive_accel_ned is not None:
             self._last_accel_ned = actions.evasive_accel_ned
             self._evasive_started = True
+        elif self._evasive_started:
+            actions.record["evasive_accel_source"] = "held"  # no d* this tick: the last one again
         if self._evasive_started:  # the target holds the clock once it has had an input: answer every tick
             n, e = self._last_accel_ned
             self.link.send(

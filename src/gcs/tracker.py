@@ -192,6 +192,8 @@ class TickActions:
     mode_requests: list[int] = field(default_factory=list)
     release: list[int] = field(default_factory=list)
     evasive_accel_ned: tuple[float, float] | None = None
+    #: the PlanStatus value of the result the evasive d* comes from ("fallback": the previous plan's)
+    evasive_accel_source: str | None = None
     events: list[Event] = field(default_factory=list)
     record: dict[str, Any] = field(default_factory=dict)
 
@@ -229,6 +231,8 @@ class TrackerCore:
             max_attempts=p.max_attempts,
             time_budget_s=p.time_budget_s,
             seed=p.seed,
+            first_order_policy=p.first_order_policy,
+            restart_rule=p.restart_rule,
         )
         self.roll_limit_rad = p.max_roll_rad
 
@@ -561,7 +565,7 @@ class TrackerCore:
         actions = TickActions(events=[])
         all_ready = all(self.ready(vehicles.get(s), now_s) for s in self.sysids)
         counted = result is not None and result.status is not PlanStatus.WARMING_UP
-        if counted and self.failures.record(result is not None and result.status is PlanStatus.CONVERGED):
+        if counted and self.failures.record(result is not None and result.solved):
             actions.events.extend(
                 self._disengage(f"{self.failures.consecutive} consecutive planner failures", latch=True)
             )
@@ -596,6 +600,7 @@ class TrackerCore:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
                 if accel.shape == (2,) and np.all(np.isfinite(accel)):
                     actions.evasive_accel_ned = frames.enu_accel_to_ned(accel)
+                    actions.evasive_accel_source = result.status.value
         # everything not commanded stops streaming, except a PX4 pre-stream in flight (stopping it
         # would make the OFFBOARD request fail)
         prestreaming = {
@@ -654,5 +659,8 @@ class TrackerCore:
             "attempts": 0 if result is None else result.attempts,
             "solve_time_s": 0.0 if result is None else result.solve_time_s,
             "first_attempt_converged": False if result is None else result.first_attempt_converged,
+            "first_order_stationary": False if result is None else result.first_order_stationary,
+            "verified_minmax": False if result is None else result.verified_minmax,
+            "evasive_accel_source": actions.evasive_accel_source,
             "latency_s": None,
         }

@@ -100,6 +100,9 @@ class MinMaxStatus(enum.Enum):
     NON_FINITE = "non_finite"
     #: ``curvature_run_limit`` consecutive max-player curvature steps (W_zz still not negative definite).
     CURVATURE_STALL = "curvature_stall"
+    #: ``acceptance="first_order"`` only: the KKT residuals are within tolerance (first-order
+    #: stationary) but the inertia test fails there, so the point is not verified as a local min-max.
+    STATIONARY = "stationary"
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +165,11 @@ class MinMaxSettings:
             than two in 8 of 9 cases (evasive-6 27.6 -> 23.0 per step, p95 52 -> 39) and none gave
             the jamming of 0 (evasive-6 154 iterations per step, 73 % converged).
         deadline: absolute time.perf_counter() value after which the solve stops (TIME_LIMIT).
+        acceptance: when a solve ends. "verified" (default): only at a verified local min-max point
+            (gradient, complementarity and both eps within tolerance: CONVERGED). "first_order": also
+            at the first iterate whose gradient and complementarity are within tolerance whatever the
+            curvature there (the test the paper's "% converge" can be read as): CONVERGED if the
+            inertia test passes at that point with eps = ``eps_tolerance``, else STATIONARY.
     """
 
     max_iterations: int = 140
@@ -193,6 +201,7 @@ class MinMaxSettings:
     curvature_modification: Literal["shift", "flip"] = "shift"
     curvature_shift_factor: float = 1.5
     deadline: float | None = None
+    acceptance: Literal["verified", "first_order"] = "verified"
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1 or self.max_inertia_tries < 1 or self.max_backtracks < 0:
@@ -214,6 +223,8 @@ class MinMaxSettings:
             raise InvalidParameterError(f"unknown escape_multipliers {self.escape_multipliers!r}")
         if self.mu_schedule not in ("predictor", "monotone"):
             raise InvalidParameterError(f"unknown mu_schedule {self.mu_schedule!r}")
+        if self.acceptance not in ("verified", "first_order"):
+            raise InvalidParameterError(f"unknown acceptance {self.acceptance!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +242,9 @@ class MinMaxResult:
         eps_u, eps_z: regularisations used in the last factorisation.
         mu: barrier parameter at exit.
         solve_time_s: wall-clock time of the solve.
+        first_order: the last iterate is first-order stationary: gradient and complementarity
+            within the settings' tolerances, whatever the curvature there. ``converged`` (status
+            CONVERGED) is the stricter test: a verified local min-max point (no inertia correction).
     """
 
     status: MinMaxStatus
@@ -247,9 +261,11 @@ class MinMaxResult:
     mu: float
     solve_time_s: float
     history: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    first_order: bool = False
 
     @property
     def converged(self) -> bool:
+        """A verified local min-max point (the strict test; see ``first_order`` for the other)."""
         return self.status is MinMaxStatus.CONVERGED
 
 
@@ -1072,6 +1088,14 @@ class MinMaxProblem:
             # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
             w_mat = self._condensed(hess, jac, self._sd_buf) if m else hess
             self._lz_memo = None  # a new W: no factor of its -W_zz yet
+            if (st.acceptance == "first_order" and grad_norm <= st.gradient_tolerance
+                    and comp <= st.complementarity_tolerance):
+                # first-order stationary: stop here, and say whether the inertia holds without more
+                # regularisation than the strict test allows (then it is also a verified local min-max)
+                tol = st.eps_tolerance
+                verified = self._factor(w_mat, tol, tol)[0] is not None
+                status = MinMaxStatus.CONVERGED if verified else MinMaxStatus.STATIONARY
+                break
             # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
             # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
             zz_ok = (bool(self.n_z) and eps_z <= st.eps_tolerance
@@ -1245,7 +1269,9 @@ class MinMaxProblem:
             # shrink the regularisation after a successful factorisation
             eps_u = eps_u * st.eps_shrink if eps_u > st.eps_initial else 0.0
             eps_z = eps_z * st.eps_shrink if eps_z > st.eps_initial else 0.0
-        return self._result(status, v, lam, p, iteration, grad_norm, comp, eps_u, eps_z, mu, t_start, history)
+        return self._result(status, v, lam, p, iteration, grad_norm, comp, eps_u, eps_z, mu, t_start, history,
+                            first_order=(grad_norm <= st.gradient_tolerance
+                                         and comp <= st.complementarity_tolerance))
 
     def _zz_wrong(self, w_mat: FloatArray, tol: float) -> bool:
         """True if W_zz + tol I is not negative definite (the max player's inertia is wrong)."""
@@ -1450,7 +1476,7 @@ class MinMaxProblem:
     def _result(
         self, status: MinMaxStatus, v: FloatArray, lam: FloatArray, p: FloatArray, iterations: int,
         grad_norm: float, comp: float, eps_u: float, eps_z: float, mu: float, t_start: float,
-        history: list[tuple[float, float, float, float, float]],
+        history: list[tuple[float, float, float, float, float]], first_order: bool = False,
     ) -> MinMaxResult:
         try:
             fval = float(self._cons(v, p)[1][0])
@@ -1471,6 +1497,7 @@ class MinMaxProblem:
             mu=mu,
             solve_time_s=time.perf_counter() - t_start,
             history=history,
+            first_order=first_order,
         )
 
     def _neg_wzz_factor(self, w_mat: FloatArray, eps_z: float) -> FloatArray | None:

@@ -16,6 +16,11 @@ the nearer aircraft), then from random starts, within ``SolverOptions.time_budge
 ``MpcMheTuning.attempt_iterations`` (converging attempts need 15-60 iterations, so a failing one does
 not burn the budget); if no attempt converges, the previous plan's next input u*_{k|k-1} (the
 paper's rule, status FALLBACK), or the measured roll when there is no previous plan (FAILED).
+A FALLBACK step reports the previous solution's estimates and worst-case d*, shifted one step
+(``PlanResult.worst_case_source == "previous_plan"``), never those of an attempt that did not converge.
+``SolverOptions.restart_rule = "paper"`` replaces these restarts by the paper's (140 iterations for
+every attempt, random restarts, T_s of wall time), and ``first_order_policy = "apply"`` accepts a
+first-order stationary point that is not verified as a local min-max (status STATIONARY).
 
 With Table 1's lambda_d = 10, J_k is convex in the early future target accelerations wherever the
 bounds of D are inactive (the curvature of the summed g there exceeds 2 lambda_d), so the max
@@ -42,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.cost import condensed_cost
-from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings, _Evaluator
+from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings, MinMaxStatus, _Evaluator
 from planner.models import accel_set_constraints, simulate, stacked_step, wind_constraint
 from planner.params import SolverOptions, TrackingParams
 from planner.types import Measurement, PlanResult, PlanStatus
@@ -73,6 +78,8 @@ class MpcMheTuning:
         attempt_iterations: iteration cap of every attempt but the last possible one (converging
             attempts take 15-60 iterations; a failing one should not burn the step's budget), None = no cap.
         boundary_start: after the cold start, try a start with bang-bang future accelerations.
+        curvature_steps_first_order: MinMaxSettings.curvature_steps when attempts stop at first-order
+            points (``SolverOptions.first_order_policy = "apply"``); see docs/SOLVER.md.
         warm_curvature_run_limit: the warm-started attempt gives up (MinMaxStatus.CURVATURE_STALL)
             after this many consecutive max-player curvature steps (0 = off). With lambda_d = 50 the
             warm start of a failing attempt (~14 % of evasive-6's steps) never reaches a region where
@@ -94,6 +101,7 @@ class MpcMheTuning:
     boundary_start: bool = True
     warm_curvature_run_limit: int = 10
     compile: CompileMode = "auto"
+    curvature_steps_first_order: bool = False
 
 
 class MpcMheProblem:
@@ -404,7 +412,10 @@ class MpcMhe:
         tun = self.tuning
         n, nx, _big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
         p, origin, offsets, ys = self._window()
-        deadline = t0 + opts.time_budget_s
+        paper_rule = opts.restart_rule == "paper"
+        apply_first_order = opts.first_order_policy == "apply"
+        # the paper counts a step as converged when it took less than T_s: its rule's wall budget
+        deadline = t0 + (pr.sample_period_s if paper_rule else opts.time_budget_s)
         base = MinMaxSettings(
             max_iterations=opts.max_iterations,
             gradient_tolerance=opts.gradient_tolerance,
@@ -413,6 +424,8 @@ class MpcMhe:
             eps_shrink=tun.eps_shrink,
             eps_max=tun.eps_max,
             deadline=deadline,
+            acceptance="first_order" if apply_first_order else "verified",
+            curvature_steps=tun.curvature_steps_first_order if apply_first_order else True,
         )
         w_guess = np.zeros(2)
         if self._prev is not None:
@@ -424,6 +437,7 @@ class MpcMhe:
         total_iter = 0
         attempts = 0
         first_ok = False
+        any_first_order = False
         best: MinMaxResult | None = None
         closest: MinMaxResult | None = None
         for attempt in range(opts.max_attempts):
@@ -432,27 +446,29 @@ class MpcMhe:
             u_meas = self._interior_u(np.tile(ys[-1, [4 * j + 3 for j in range(n)]], big_k))
             if attempt < len(starts):
                 u0, z0, lam0, mu0 = starts[attempt]
-            elif attempt == len(starts):
-                # cold start from the measurements
+            elif attempt == len(starts) and (not paper_rule or not starts):
+                # cold start from the measurements (the paper's rule: only when there is no warm start)
                 z0 = self._feasible_z(self._cold_x0(ys), np.zeros(self.problem.n_d), w_guess)
                 u0, lam0, mu0 = u_meas, None, tun.mu_initial_cold
-            elif attempt == len(starts) + 1 and tun.boundary_start:
+            elif attempt == len(starts) + 1 and tun.boundary_start and not paper_rule:
                 u0, z0 = u_meas, self._boundary_z(ys, w_guess)
                 lam0, mu0 = None, tun.mu_initial_cold
             else:
                 u0, z0 = self._random_start(ys, w_guess)
                 lam0, mu0 = None, tun.mu_initial_cold
             cap = opts.max_iterations
-            if tun.attempt_iterations is not None and attempt < opts.max_attempts - 1:
+            if tun.attempt_iterations is not None and attempt < opts.max_attempts - 1 and not paper_rule:
                 cap = min(cap, tun.attempt_iterations)
             st_a = replace(base, mu_initial=mu0, max_iterations=cap)
-            if attempt == 0 and warm is not None and opts.max_attempts > 1 and tun.warm_curvature_run_limit:
+            if (attempt == 0 and warm is not None and opts.max_attempts > 1 and tun.warm_curvature_run_limit
+                    and not paper_rule):
                 st_a = replace(st_a, curvature_run_limit=tun.warm_curvature_run_limit)
             res = self.problem.solver.solve(u0, z0, p, st_a, multipliers0=lam0)
             attempts += 1
             total_iter += res.iterations
             self.last_solver_result = res
-            if res.converged:
+            any_first_order = any_first_order or res.first_order
+            if res.converged or (apply_first_order and res.status is MinMaxStatus.STATIONARY):
                 best = res
                 first_ok = attempt == 0
                 break
@@ -466,25 +482,29 @@ class MpcMhe:
             self._prev = sol
             self._prev_first_input = first_input
             self.last_solution = (best.u.copy(), best.z.copy(), p.copy())
-            return self._result(PlanStatus.CONVERGED, best.u, best.z, p, origin, offsets, total_iter,
-                                attempts, first_ok, t0)
+            status = PlanStatus.CONVERGED if best.converged else PlanStatus.STATIONARY
+            return self._result(status, best.u, best.z, p, origin, offsets, total_iter,
+                                attempts, first_ok, t0, first_order=True, verified=best.converged)
         if self._prev is None:
             return PlanResult(
                 status=PlanStatus.FAILED,
                 roll_commands_rad=np.clip(ys[-1, [4 * j + 3 for j in range(n)]], -pr.max_roll_rad,
                                           pr.max_roll_rad),
                 iterations=total_iter, attempts=attempts, solve_time_s=time.perf_counter() - t0,
+                first_order_stationary=any_first_order,
             )
-        # FALLBACK: the commands are the previous plan shifted (its first element is u*_{k|k-1}); the
-        # estimates come from the attempt that got closest to stationarity (it uses the new data), or
-        # from the shifted previous solution.
+        # FALLBACK: the commands are the previous plan shifted (its first element is u*_{k|k-1}), and so
+        # are the reported estimates and worst-case d* (the shifted previous solution: x_{k|k-1},
+        # d*_{k|k-1}), never those of an attempt that did not converge. The next warm start is the
+        # attempt that got closest to stationarity (it uses the new data), or the shifted solution.
         assert warm is not None
         z_fb = closest.z if closest is not None else warm[1]
         u_plan = np.vstack([self._prev.u[1:], self._prev.u[-1:]])
         self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None)
         self._prev_first_input = first_input
-        return self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets, total_iter,
-                            attempts, False, t0, cost_valid=False)
+        return self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), warm[1], p, origin, offsets, total_iter,
+                            attempts, False, t0, cost_valid=False, first_order=any_first_order,
+                            source="previous_plan")
 
     def _to_caller_z(self, z: FloatArray, origin: FloatArray, offsets: FloatArray) -> FloatArray:
         n = self.params.n_aircraft
@@ -510,7 +530,8 @@ class MpcMhe:
 
     def _result(self, status: PlanStatus, u: FloatArray, z: FloatArray, p: FloatArray, origin: FloatArray,
                 offsets: FloatArray, iterations: int, attempts: int, first_ok: bool, t0: float,
-                cost_valid: bool = True) -> PlanResult:
+                cost_valid: bool = True, first_order: bool = False, verified: bool = False,
+                source: str = "solve") -> PlanResult:
         pr = self.params
         n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
         states, cost = self.problem.trajectory(u, z, p)
@@ -531,4 +552,7 @@ class MpcMhe:
             attempts=attempts,
             first_attempt_converged=first_ok,
             solve_time_s=time.perf_counter() - t0,
+            first_order_stationary=first_order,
+            verified_minmax=verified,
+            worst_case_source=source,
         )

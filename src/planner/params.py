@@ -13,7 +13,9 @@ from dataclasses import dataclass, field, fields
 
 from planner.errors import InvalidParameterError
 
-__all__ = ["MHE_RESIDUAL_WEIGHTS", "GeolocationNoise", "SolverOptions", "TrackingParams"]
+__all__ = ["DAEMON_LAMBDA_D", "DAEMON_LAMBDA_D_ONE_AIRCRAFT", "DAEMON_MHE_RESIDUAL_WEIGHTS",
+           "FIRST_ORDER_POLICIES", "MHE_RESIDUAL_WEIGHTS", "RESTART_RULES", "GeolocationNoise",
+           "SolverOptions", "TrackingParams"]
 
 #: Roll-loop bandwidth alpha_phi [1/s] used until the emulator's identified value is fed in. The paper
 #: does not give it (planner/data/paper_tables.json, notes); 1/alpha_phi = 0.5 s is typical of a small
@@ -21,6 +23,15 @@ __all__ = ["MHE_RESIDUAL_WEIGHTS", "GeolocationNoise", "SolverOptions", "Trackin
 DEFAULT_ROLL_BANDWIDTH_PER_S = 2.0
 #: values of TrackingParams.mhe_residual_weights
 MHE_RESIDUAL_WEIGHTS = ("paper", "noise")
+#: The formulation the daemon flies by default (gcs.config.PlannerConfig's defaults, which read these;
+#: planner-bench measures it by default). Both differ from Table 1 (lambda_d 10, the plain norm of eq.
+#: 10): docs/SOLVER.md lists every difference from the paper with its measured effect.
+DAEMON_LAMBDA_D = 55.0
+DAEMON_LAMBDA_D_ONE_AIRCRAFT = 80.0
+DAEMON_MHE_RESIDUAL_WEIGHTS = "noise"
+#: values of SolverOptions.first_order_policy and SolverOptions.restart_rule (first = default)
+FIRST_ORDER_POLICIES = ("fallback", "apply")
+RESTART_RULES = ("daemon", "paper")
 
 
 def _require(condition: bool, message: str) -> None:
@@ -185,6 +196,20 @@ class SolverOptions:
         gradient_tolerance: exit tolerance on the infinity norm of the Lagrangian's gradient.
         complementarity_tolerance: exit tolerance on the barrier parameter / complementarity gap.
         seed: seed of the random restarts (deterministic runs).
+        first_order_policy: what a step does with a point that is first-order stationary (gradient
+            and complementarity within tolerance) but not verified as a local min-max (inertia
+            correction still needed: the target's problem is not locally concave there).
+            ``"fallback"`` (default): the solver goes on seeking a verified point, and a step without
+            one flies the previous plan's next input (FALLBACK). ``"apply"``: every attempt stops at
+            the first first-order stationary point and the step applies it (STATIONARY; CONVERGED
+            when it is also verified), which is the paper's "% converge" read as a first-order test.
+        restart_rule: ``"daemon"`` (default): every attempt but the last possible one capped at
+            MpcMheTuning.attempt_iterations (60), attempt 2 a cold start from the measurements,
+            attempt 3 a bang-bang boundary start, the warm attempt ends after a run of max-player
+            curvature steps, all within ``time_budget_s``. ``"paper"`` (sec. 0.4): every attempt
+            gets ``max_iterations`` (140), the warm start is followed by random restarts only, no
+            curvature-run cut, and the wall budget is the sample period T_s (the paper counts a step
+            as converged when it converged and took less than T_s).
     """
 
     max_iterations: int = 140
@@ -193,6 +218,8 @@ class SolverOptions:
     gradient_tolerance: float = 1e-4
     complementarity_tolerance: float = 1e-5
     seed: int = 0
+    first_order_policy: str = "fallback"
+    restart_rule: str = "daemon"
 
     def __post_init__(self) -> None:
         _require_finite(self)
@@ -201,3 +228,7 @@ class SolverOptions:
         _require(self.time_budget_s > 0.0, "time_budget_s must be > 0")
         _require(self.gradient_tolerance > 0.0, "gradient_tolerance must be > 0")
         _require(self.complementarity_tolerance > 0.0, "complementarity_tolerance must be > 0")
+        _require(self.first_order_policy in FIRST_ORDER_POLICIES,
+                 f"first_order_policy must be one of {', '.join(FIRST_ORDER_POLICIES)}")
+        _require(self.restart_rule in RESTART_RULES,
+                 f"restart_rule must be one of {', '.join(RESTART_RULES)}")

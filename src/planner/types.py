@@ -86,6 +86,9 @@ class PlanStatus(enum.Enum):
     WARMING_UP = "warming_up"
     #: no attempt converged and no previous plan exists: the commands hold the measured roll.
     FAILED = "failed"
+    #: ``SolverOptions.first_order_policy = "apply"`` only: an attempt reached a first-order stationary
+    #: point (KKT residuals within tolerance) that is not verified as a local min-max, and it is applied.
+    STATIONARY = "stationary"
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +109,14 @@ class PlanResult:
         attempts: attempts made this step (0 while warming up).
         first_attempt_converged: the warm-started first attempt converged.
         solve_time_s: wall-clock time spent in this step [s].
+        first_order_stationary: an attempt of this step ended at a first-order stationary point (KKT
+            residuals within tolerance, whatever the curvature there).
+        verified_minmax: an attempt of this step ended at a verified local min-max point (gradient
+            <= tolerance, complementarity <= tolerance, no inertia correction left); implies
+            ``first_order_stationary``; equals ``status is CONVERGED`` for the min-max planner.
+        worst_case_source: where ``worst_case_target_accel_mps2`` (and the estimates) come from:
+            ``"solve"`` (this step's converged or applied stationary solve), ``"previous_plan"`` (a
+            FALLBACK step: the previous solution's d*_{k|k-1} shifted one step) or ``""`` (none).
     """
 
     status: PlanStatus
@@ -121,10 +132,18 @@ class PlanResult:
     attempts: int = 0
     first_attempt_converged: bool = False
     solve_time_s: float = 0.0
+    first_order_stationary: bool = False
+    verified_minmax: bool = False
+    worst_case_source: str = ""
 
     @property
     def converged(self) -> bool:
         return self.status is PlanStatus.CONVERGED
+
+    @property
+    def solved(self) -> bool:
+        """The commands come from this step's own solve (CONVERGED, or STATIONARY applied by policy)."""
+        return self.status in (PlanStatus.CONVERGED, PlanStatus.STATIONARY)
 
 
 class Planner(Protocol):
