@@ -16,8 +16,9 @@ the nearer aircraft), then from random starts, within ``SolverOptions.time_budge
 ``MpcMheTuning.attempt_iterations`` (converging attempts need 15-60 iterations, so a failing one does
 not burn the budget); if no attempt converges, the previous plan's next input u*_{k|k-1} (the
 paper's rule, status FALLBACK), or the measured roll when there is no previous plan (FAILED).
-A FALLBACK step reports the previous solution's estimates and worst-case d*, shifted one step
-(``PlanResult.worst_case_source == "previous_plan"``), never those of an attempt that did not converge.
+A FALLBACK step's worst-case d* is the previous solution's d*_{k|k-1} (``PlanResult.worst_case_source
+== "previous_plan"``), never that of an attempt that did not converge; its estimates are those of the
+attempt closest to stationarity (they use y_k), and the step's status says so.
 ``SolverOptions.restart_rule = "paper"`` replaces these restarts by the paper's (140 iterations for
 every attempt, random restarts, T_s of wall time), and ``first_order_policy = "apply"`` accepts a
 first-order stationary point that is not verified as a local min-max (status STATIONARY).
@@ -78,8 +79,12 @@ class MpcMheTuning:
         attempt_iterations: iteration cap of every attempt but the last possible one (converging
             attempts take 15-60 iterations; a failing one should not burn the step's budget), None = no cap.
         boundary_start: after the cold start, try a start with bang-bang future accelerations.
-        curvature_steps_first_order: MinMaxSettings.curvature_steps when attempts stop at first-order
-            points (``SolverOptions.first_order_policy = "apply"``); see docs/SOLVER.md.
+        curvature_steps_first_order, eps_max_first_order: MinMaxSettings.curvature_steps and eps_max
+            when attempts stop at first-order points (``SolverOptions.first_order_policy = "apply"``).
+            Off and 1e6: at lambda_d = 10 (paper's norm, paper restart rule, 100 steps of cv-0,
+            evasive-3, driver-0) the steps end first-order stationary on 99 / 96 / 97 % (98 / 94 / 94 %
+            with eps_max 1e2), against 66 / 70 / 42 % with curvature steps on, which push the iterate
+            away from stationary points that are not local maxima of the target.
         warm_curvature_run_limit: the warm-started attempt gives up (MinMaxStatus.CURVATURE_STALL)
             after this many consecutive max-player curvature steps (0 = off). With lambda_d = 50 the
             warm start of a failing attempt (~14 % of evasive-6's steps) never reaches a region where
@@ -102,6 +107,7 @@ class MpcMheTuning:
     warm_curvature_run_limit: int = 10
     compile: CompileMode = "auto"
     curvature_steps_first_order: bool = False
+    eps_max_first_order: float = 1e6
 
 
 class MpcMheProblem:
@@ -410,7 +416,7 @@ class MpcMhe:
         pr = self.params
         opts = self.options
         tun = self.tuning
-        n, nx, _big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
+        n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
         p, origin, offsets, ys = self._window()
         paper_rule = opts.restart_rule == "paper"
         apply_first_order = opts.first_order_policy == "apply"
@@ -422,7 +428,7 @@ class MpcMhe:
             complementarity_tolerance=opts.complementarity_tolerance,
             mu_schedule=tun.mu_schedule,  # type: ignore[arg-type]
             eps_shrink=tun.eps_shrink,
-            eps_max=tun.eps_max,
+            eps_max=tun.eps_max_first_order if apply_first_order else tun.eps_max,
             deadline=deadline,
             acceptance="first_order" if apply_first_order else "verified",
             curvature_steps=tun.curvature_steps_first_order if apply_first_order else True,
@@ -494,17 +500,20 @@ class MpcMhe:
                 first_order_stationary=any_first_order,
             )
         # FALLBACK: the commands are the previous plan shifted (its first element is u*_{k|k-1}), and so
-        # are the reported estimates and worst-case d* (the shifted previous solution: x_{k|k-1},
-        # d*_{k|k-1}), never those of an attempt that did not converge. The next warm start is the
-        # attempt that got closest to stationarity (it uses the new data), or the shifted solution.
+        # is the worst-case d* (d*_{k|k-1} of the shifted previous solution: an evasive target applying
+        # it never applies the d* of an attempt that did not converge); the estimates come from the
+        # attempt that got closest to stationarity (it uses the new data), or from the shifted previous
+        # solution, which is also the next warm start.
         assert warm is not None
         z_fb = closest.z if closest is not None else warm[1]
         u_plan = np.vstack([self._prev.u[1:], self._prev.u[-1:]])
         self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None)
         self._prev_first_input = first_input
-        return self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), warm[1], p, origin, offsets, total_iter,
-                            attempts, False, t0, cost_valid=False, first_order=any_first_order,
-                            source="previous_plan")
+        res_fb = self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets, total_iter,
+                              attempts, False, t0, cost_valid=False, first_order=any_first_order,
+                              source="previous_plan")
+        d_prev_next = warm[1][nx + 2 * big_l: nx + 2 * big_l + 2].copy()
+        return replace(res_fb, worst_case_target_accel_mps2=d_prev_next)
 
     def _to_caller_z(self, z: FloatArray, origin: FloatArray, offsets: FloatArray) -> FloatArray:
         n = self.params.n_aircraft

@@ -114,9 +114,9 @@ class PlanResult:
         verified_minmax: an attempt of this step ended at a verified local min-max point (gradient
             <= tolerance, complementarity <= tolerance, no inertia correction left); implies
             ``first_order_stationary``; equals ``status is CONVERGED`` for the min-max planner.
-        worst_case_source: where ``worst_case_target_accel_mps2`` (and the estimates) come from:
-            ``"solve"`` (this step's converged or applied stationary solve), ``"previous_plan"`` (a
-            FALLBACK step: the previous solution's d*_{k|k-1} shifted one step) or ``""`` (none).
+        worst_case_source: where ``worst_case_target_accel_mps2`` comes from: ``"solve"`` (this step's
+            converged or applied stationary solve), ``"previous_plan"`` (a FALLBACK step: the previous
+            solution's d*_{k|k-1}, never an unconverged attempt's) or ``""`` (none).
     """
 
     status: PlanStatus
