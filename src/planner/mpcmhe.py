@@ -182,6 +182,8 @@ class _Solution:
     u: FloatArray  # (K, N)
     z: FloatArray  # (n_z,)
     lam: FloatArray | None
+    #: (K, 2) the target's worst-case future inputs of the last applied solve, shifted like ``u``
+    d_plan: FloatArray | None = None
 
 
 class MpcMhe:
@@ -484,7 +486,8 @@ class MpcMhe:
         first_input = p[:n].copy()
         if best is not None:
             lam = np.concatenate([best.lambda_u, best.lambda_z])
-            sol = _Solution(u=best.u.reshape(big_k, n), z=self._to_caller_z(best.z, origin, offsets), lam=lam)
+            sol = _Solution(u=best.u.reshape(big_k, n), z=self._to_caller_z(best.z, origin, offsets), lam=lam,
+                            d_plan=best.z[nx + 2 * big_l: nx + 2 * (big_l + big_k)].reshape(big_k, 2).copy())
             self._prev = sol
             self._prev_first_input = first_input
             self.last_solution = (best.u.copy(), best.z.copy(), p.copy())
@@ -499,21 +502,25 @@ class MpcMhe:
                 iterations=total_iter, attempts=attempts, solve_time_s=time.perf_counter() - t0,
                 first_order_stationary=any_first_order,
             )
-        # FALLBACK: the commands are the previous plan shifted (its first element is u*_{k|k-1}), and so
-        # is the worst-case d* (d*_{k|k-1} of the shifted previous solution: an evasive target applying
-        # it never applies the d* of an attempt that did not converge); the estimates come from the
-        # attempt that got closest to stationarity (it uses the new data), or from the shifted previous
-        # solution, which is also the next warm start.
+        # FALLBACK: the commands are the last applied plan shifted (its first element is u*_{k|k-1}), and
+        # so is the worst-case d* (d*_{k|k-1} of that plan: an evasive target applying it never applies
+        # the d* of an attempt that did not converge); the estimates come from the attempt that got
+        # closest to stationarity (it uses the new data), or from the shifted previous solution, which
+        # is also the next warm start.
         assert warm is not None
         z_fb = closest.z if closest is not None else warm[1]
         u_plan = np.vstack([self._prev.u[1:], self._prev.u[-1:]])
-        self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None)
+        d_plan = self._prev.d_plan
+        if d_plan is not None:
+            d_plan = np.vstack([d_plan[1:], d_plan[-1:]])
+        self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None, d_plan=d_plan)
         self._prev_first_input = first_input
         res_fb = self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets, total_iter,
                               attempts, False, t0, cost_valid=False, first_order=any_first_order,
                               source="previous_plan")
-        d_prev_next = warm[1][nx + 2 * big_l: nx + 2 * big_l + 2].copy()
-        return replace(res_fb, worst_case_target_accel_mps2=d_prev_next)
+        if d_plan is None:
+            return replace(res_fb, worst_case_target_accel_mps2=None, worst_case_source="")
+        return replace(res_fb, worst_case_target_accel_mps2=d_plan[0].copy())
 
     def _to_caller_z(self, z: FloatArray, origin: FloatArray, offsets: FloatArray) -> FloatArray:
         n = self.params.n_aircraft

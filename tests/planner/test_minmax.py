@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
+from planner.errors import InvalidParameterError
 from planner.minmax import MinMaxProblem, MinMaxSettings, MinMaxStatus
 
 
@@ -375,3 +376,44 @@ def test_solves_with_and_without_c_kernels_are_identical() -> None:
             assert np.array_equal(x, y)
         curvature_steps += sum(1 for h in a.history if not np.isnan(h[3]) and h[3] < 0.0)
     assert curvature_steps > 0  # the curvature-step path was exercised
+
+
+def _symmetric_convex_max_player() -> MinMaxProblem:
+    """f = (u - 0.3)^2 + 0.5 z^2 on [-1, 1]^2: (0.3, 0) is first-order stationary (and stays so under
+    the symmetric barrier) but a minimum for the max player; the local min-max points are (0.3, +-1)."""
+    u, z = ca.SX.sym("u", 1), ca.SX.sym("z", 1)
+    f = (u[0] - 0.3) ** 2 + 0.5 * z[0] ** 2
+    return MinMaxProblem(u, z, f, ca.vertcat(1 - u, 1 + u), ca.vertcat(1 - z, 1 + z), compile="none")
+
+
+def test_first_order_acceptance_reports_a_stationary_point_that_is_not_a_local_minmax() -> None:
+    prob = _symmetric_convex_max_player()
+    first_order = MinMaxSettings(acceptance="first_order", curvature_steps=False, eps_max=1e6)
+    res = prob.solve(np.array([0.0]), np.array([0.0]), settings=first_order)
+    assert res.status is MinMaxStatus.STATIONARY
+    assert res.first_order
+    assert not res.converged
+    assert res.gradient_norm <= 1e-4
+    assert res.complementarity <= 1e-5
+    # the analytic stationary point
+    assert abs(res.u[0] - 0.3) < 1e-4
+    assert abs(res.z[0]) < 1e-6
+    # the default (verified) test leaves it for a boundary maximum: a local min-max, also first-order
+    res = prob.solve(np.array([0.0]), np.array([0.0]))
+    assert res.status is MinMaxStatus.CONVERGED
+    assert res.first_order
+    assert abs(res.u[0] - 0.3) < 1e-4
+    assert abs(abs(res.z[0]) - 1.0) < 1e-4
+
+
+def test_first_order_acceptance_still_reports_a_verified_point_as_converged() -> None:
+    prob = _convex_max_player()
+    first_order = MinMaxSettings(acceptance="first_order", curvature_steps=False, eps_max=1e6)
+    res = prob.solve(np.array([0.2]), np.array([0.9]), settings=first_order)
+    # analytic local min-max of the branch z = 1: u = 0.3 - 0.05 = 0.25
+    assert res.status is MinMaxStatus.CONVERGED
+    assert res.first_order
+    assert abs(res.u[0] - 0.25) < 1e-4
+    assert abs(res.z[0] - 1.0) < 1e-4
+    with pytest.raises(InvalidParameterError):
+        MinMaxSettings(acceptance="sometimes")  # type: ignore[arg-type]

@@ -11,7 +11,7 @@ import pytest
 
 from planner.mpcmhe import MpcMhe, MpcMheProblem
 from planner.params import SolverOptions, TrackingParams
-from planner.types import Measurement, PlanStatus
+from planner.types import Measurement, PlanResult, PlanStatus
 
 
 @pytest.fixture(scope="module")
@@ -271,3 +271,76 @@ def test_future_lambda_d_changes_only_the_future_acceleration_weight() -> None:
             scale * expected, rel=1e-9, abs=1e-9)
     with pytest.raises(ValueError, match="future_lambda_d"):
         MpcMheProblem(params, tun, future_lambda_d=-1.0)
+
+
+def _check_criteria(res: PlanResult) -> None:
+    """The two convergence criteria a step reports agree with its status."""
+    if res.status is PlanStatus.CONVERGED:
+        assert res.verified_minmax
+        assert res.first_order_stationary
+        assert res.worst_case_source == "solve"
+    elif res.status is PlanStatus.STATIONARY:
+        assert res.first_order_stationary
+        assert not res.verified_minmax
+        assert res.worst_case_source == "solve"
+    else:
+        assert not res.verified_minmax
+
+
+@pytest.mark.slow
+def test_the_paper_rules_apply_first_order_points_at_table_1s_weights(problem: MpcMheProblem) -> None:
+    """Table 1's lambda_d = 10 with the first-order policy "apply" and the paper's restart rule: most
+    steps end at first-order points, many of which are not local maxima of the target (STATIONARY)."""
+    params = problem.params
+    ctl = MpcMhe(params, SolverOptions(first_order_policy="apply", restart_rule="paper"), problem=problem)
+    sim = _sim(params)
+    results = []
+    u = sim.truth_state[3:8:4].copy()
+    for _k in range(params.past_horizon + 20):
+        res = ctl.step(sim.measure())
+        if res.status is not PlanStatus.WARMING_UP:
+            _check_criteria(res)
+            results.append(res)
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        sim.advance(u)
+    assert sum(r.status is PlanStatus.STATIONARY for r in results) >= 1
+    assert sum(r.first_order_stationary for r in results) >= 0.6 * len(results)
+
+
+@pytest.mark.slow
+def test_a_fallback_step_hands_on_the_previous_plans_worst_case(problem: MpcMheProblem) -> None:
+    """With the default (verified) policy at Table 1's lambda_d = 10 many steps fall back; their d* is
+    the last converged plan's d*_{k|j}, like their commands, and labelled so."""
+    params = problem.params
+    ctl = MpcMhe(params, problem=problem)
+    sim = _sim(params)
+    n, ts, big_k = params.n_aircraft, params.sample_period_s, params.future_horizon
+    solved: PlanResult | None = None
+    since = 0
+    fallbacks = 0
+    u = sim.truth_state[3:8:4].copy()
+    for _k in range(params.past_horizon + 16):
+        res = ctl.step(sim.measure())
+        if res.status is not PlanStatus.WARMING_UP:
+            _check_criteria(res)
+        if res.status is PlanStatus.FALLBACK:
+            assert res.worst_case_source == "previous_plan"
+            assert solved is not None
+            assert solved.predicted_states is not None
+            vel = solved.predicted_states[:, 4 * n + 2: 4 * n + 4]
+            m = min(since + 1, big_k - 1)
+            d_plan = (vel[m + 1] - vel[m]) / ts  # d*_{k|j} of the plan solved at step j = k - m
+            assert res.worst_case_target_accel_mps2 is not None
+            np.testing.assert_allclose(res.worst_case_target_accel_mps2, d_plan, atol=1e-9)
+            assert solved.planned_roll_commands_rad is not None
+            assert res.roll_commands_rad is not None
+            np.testing.assert_allclose(res.roll_commands_rad, solved.planned_roll_commands_rad[m])
+            fallbacks += 1
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        since += 1
+        if res.status is PlanStatus.CONVERGED:
+            solved, since = res, 0
+        sim.advance(u)
+    assert fallbacks >= 1
