@@ -166,6 +166,22 @@ def test_compute_metrics_by_hand() -> None:
     assert m.converge_pct == pytest.approx(60.0)
 
 
+def test_compute_metrics_reports_first_order_and_verified_steps() -> None:
+    # the "apply" policy flies stationary (first-order, not verified) steps; a fallback step may still
+    # have reached a first-order point that the "fallback" policy did not fly
+    status = ["warming_up", "converged", "stationary", "fallback", "stationary", "fallback"]
+    times = [0.0, 0.030, 0.050, 0.4, 0.070, 0.5]
+    first_order = [False, True, True, True, True, False]
+    m = compute_metrics(status, times, sample_period_s=1.0, first_order=first_order)
+    assert m.planned_steps == 5
+    assert m.converge_pct == pytest.approx(20.0)  # verified: the one "converged" step
+    assert m.first_order_pct == pytest.approx(80.0)
+    assert m.first_order_steps == 4
+    assert m.mean_ms == pytest.approx(50.0)  # over the flown solves: 30, 50, 70 ms
+    # a log without the flag: first-order = the steps whose own solve was flown
+    assert compute_metrics(status, times).first_order_pct == pytest.approx(60.0)
+
+
 def test_summarise_seeds() -> None:
     s = summarise_seeds([{"a": 1.0, "b": math.nan}, {"a": 3.0, "b": 2.0}])
     assert s["a"].mean == pytest.approx(2.0)

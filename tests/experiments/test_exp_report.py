@@ -26,7 +26,7 @@ def _tm(g: float, rho: float) -> TrackingMetrics:
 
 
 def _cm() -> ComputeMetrics:
-    return ComputeMetrics(30.0, 40.0, 5.0, 95.0, 300, 285)
+    return ComputeMetrics(30.0, 40.0, 5.0, 95.0, 300, 285, first_order_pct=98.0, first_order_steps=294)
 
 
 def test_case_selection() -> None:
@@ -60,7 +60,11 @@ def test_markdown_puts_the_paper_beside_ours_and_compares_planners(tmp_path: Pat
     assert "| ρ(r1, r2) | – | -0.430 | -0.400 ± 0.141 |" in md
     assert "**130.0** / 200.0" in md  # min-max has the lower cost
     assert "gcs exited with status 3" in md
+    # Table 2: the paper's "% converge" beside both of our criteria (first-order, verified)
+    assert "| % converge paper | ours first-order | ours verified |" in md
+    assert "| 95 | 98 ± 0 | 95 ± 0 |" in md
     data = report_json(summaries, paper)
+    assert data["cases"][0]["compute"]["first_order_pct"]["mean"] == 98.0
     row = data["cases"][0]["tracking"]["avg_g_m2"]
     assert row == {"paper": 130.7, "mean": 130.0, "std": pytest.approx(14.142, abs=1e-3), "n": 2}
     json.dumps(data, allow_nan=False)  # strict JSON: NaN became null

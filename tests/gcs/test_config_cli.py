@@ -159,3 +159,20 @@ def test_example_config_for_real_aircraft_loads() -> None:
     assert c.engagement.auto_engage is False
     assert c.engagement.sysids == (1, 2)
     assert c.planner.altitudes_m == (40.0, 45.0)
+
+
+def test_first_order_policy_and_restart_rule_reach_the_solver_options() -> None:
+    """The daemon flies verified local min-max points with its own restarts by default; the paper's
+    rules are two [planner] options (flags too) that end up in the planner's SolverOptions."""
+    from gcs.tracker import TrackerCore
+
+    default = TrackerCore(GcsConfig()).options
+    assert (default.first_order_policy, default.restart_rule) == ("fallback", "daemon")
+    c = config_from_args(build_parser().parse_args(
+        ["run", "--planner-first-order-policy", "apply", "--planner-restart-rule", "paper"]))
+    options = TrackerCore(c).options
+    assert (options.first_order_policy, options.restart_rule) == ("apply", "paper")
+    with pytest.raises(ConfigError, match="first_order_policy"):
+        config_from_args(build_parser().parse_args(["run", "--planner-first-order-policy", "always"]))
+    with pytest.raises(ConfigError, match="restart_rule"):
+        config_from_args(build_parser().parse_args(["run", "--planner-restart-rule", "random"]))

@@ -22,9 +22,14 @@ def test_planner_bench_short_run_writes_json(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "cv-3" in proc.stdout
     data = json.loads(out.read_text())
-    assert data["lambda_d"] == 10.0
+    # by default the bench measures what the daemon flies, and says so
+    assert "formulation 'daemon', what the daemon flies" in proc.stdout
+    assert data["formulation"] == "daemon"
+    assert data["lambda_d"] == 55.0
+    assert data["mhe_residual_weights"] == "noise"
+    assert (data["first_order_policy"], data["restart_rule"]) == ("fallback", "daemon")
     assert data["n_aircraft"] == 2
-    assert data["lambda_d_future"] == 10.0
+    assert data["lambda_d_future"] == 55.0
     assert data["steps"] == 36
     assert data["seeds"] == [0, 1]
     assert len(data["load_average_start"]) == 3
@@ -39,6 +44,8 @@ def test_planner_bench_short_run_writes_json(tmp_path: Path) -> None:
                 "cpu_ms_per_iteration"):
         assert math.isfinite(res[key]), key
     assert 0.0 <= res["converged_pct"] <= 100.0
+    # both criteria: a verified local min-max is also first-order stationary
+    assert res["verified_pct"] == res["converged_pct"] <= res["first_order_pct"] <= 100.0
     assert res["min_ms"] <= res["mean_ms"] <= res["max_ms"]
     assert sum(res["statuses"].values()) == 12
 
@@ -96,3 +103,18 @@ def test_parse_seeds() -> None:
                      ("x", "invalid literal")):
         with pytest.raises(ValueError, match=why):
             parse_seeds(bad)
+
+
+@pytest.mark.slow
+def test_formulation_paper_measures_table_1_with_the_papers_rules(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from planner.bench import main
+
+    out = tmp_path / "bench.json"
+    # 9 steps: the estimation window fills and one step is solved; none is counted (30 warm-up steps)
+    assert main(["--formulation", "paper", "--steps", "9", "--cases", "cv-0", "--json", str(out)]) == 0
+    assert "formulation 'paper', Table 1's formulation with the paper's rules" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert (data["lambda_d"], data["mhe_residual_weights"]) == (10.0, "paper")
+    assert (data["first_order_policy"], data["restart_rule"]) == ("apply", "paper")
+    assert (data["max_iterations"], data["max_attempts"]) == (140, 5)
