@@ -290,7 +290,8 @@ class SafetyConfig:
             left, commanding stops and the aircraft fall back to their own loiter.
         max_state_age_s: an aircraft whose latest telemetry is older than this (vehicle time) at a tick
             is left out of the plan for that tick (a team change) and not commanded.
-        max_consecutive_failures: planner steps in a row without convergence before disengaging.
+        max_consecutive_failures: planner steps in a row without a flown solve (CONVERGED, or STATIONARY
+            under first_order_policy = "apply") before disengaging.
         disengage_mode: after a disengagement: ``none`` (leave the mode; the autopilot loiters when
             setpoints stop), ``loiter`` or ``rtl`` (command that mode).
     """
