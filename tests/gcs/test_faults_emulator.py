@@ -155,9 +155,9 @@ async def test_garbage_datagrams_at_the_daemon_port(tmp_path: Path) -> None:
                     data = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
                 elif kind == 1:
                     data = b"\xfd" + rng.integers(0, 256, 40, dtype=np.uint8).tobytes()  # bad frame
-                elif kind == 2:  # a valid message from an unknown system
+                elif kind == 2 or i >= 200:  # a valid message from an unknown system
                     data = junk_codec.pack(dialect.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3))
-                else:  # a NaN attitude claiming to be aircraft 1
+                else:  # 15-35 s: a NaN attitude claiming to be aircraft 1, from another address
                     nan = float("nan")
                     data = spoof.pack(dialect.MAVLink_attitude_message(10**6, nan, nan, nan, 0, 0, 0))
                 sock.sendto(data, port)
@@ -170,11 +170,20 @@ async def test_garbage_datagrams_at_the_daemon_port(tmp_path: Path) -> None:
     stats = result.events[-1]["stats"]
     assert stats["codec"]["bad_data"] >= 100
     assert stats["link"]["unknown_system_messages"] >= 90
-    assert stats["vehicle_rejected"]["1"] >= 90
+    # the spoofer is a second source for sysid 1 (issue 10): its packets are dropped unread, and
+    # aircraft 1 is not commanded while the sources conflict; aircraft 2 is served throughout
+    assert stats["link"]["routes"]["conflicting_packets"] == 50
+    assert stats["vehicle_rejected"]["1"] == 0
+    conflicts = [e for e in result.events if e["what"].startswith("conflicting sources for sysid 1")]
+    assert len(conflicts) == 1
+    during = ticks_between(result, 16.0, 35.0)
+    assert during
+    assert all(t["commanded_sysids"] == [2] for t in during)
     late = ticks_between(result, 20.0, 60.0)
     assert len(late) >= 38
-    assert all(t["commanded_sysids"] == [1, 2] for t in late)
-    assert max(distances_to_target(result, 20.0, 60.0)) < 200.0
+    assert all(2 in t["commanded_sysids"] for t in late)
+    assert all(t["commanded_sysids"] == [1, 2] for t in ticks_between(result, 50.0, 60.0))
+    assert max(distances_to_target(result, 50.0, 60.0)) < 200.0
     assert_common_safety(result)
 
 
