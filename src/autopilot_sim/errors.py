@@ -6,6 +6,8 @@
      +-- DriveLogError (ValueError)          a recorded drive (CSV/GPX) cannot be read or used
      +-- EmulatorStartError (OSError)        the emulator cannot start (socket bind, truth log)
      +-- TruthLogError (OSError)             the truth log cannot be created or written
+     +-- SitlError (RuntimeError)            an ArduPlane SITL team cannot be started or stopped
+          +-- SitlStepTimeoutError (TimeoutError)  one aircraft's launcher step timed out
 
 Numerical trouble inside a step (for example an aircraft that departs controlled flight) is not an
 exception: the state simply evolves; tests and the truth log show it.
@@ -18,6 +20,8 @@ __all__ = [
     "DriveLogError",
     "EmulatorStartError",
     "InvalidConfigError",
+    "SitlError",
+    "SitlStepTimeoutError",
     "TrimError",
     "TruthLogError",
 ]
@@ -45,3 +49,11 @@ class EmulatorStartError(AutopilotSimError, OSError):
 
 class TruthLogError(AutopilotSimError, OSError):
     """The truth log file cannot be created or written."""
+
+
+class SitlError(AutopilotSimError, RuntimeError):
+    """An ArduPlane SITL team could not be started, taken off or stopped (see autopilot_sim.sitl)."""
+
+
+class SitlStepTimeoutError(SitlError, TimeoutError):
+    """A launcher step (boot, arm, climb, loiter, ...) of one SITL aircraft did not finish in time."""
