@@ -113,6 +113,7 @@ __all__ = [
     "NetworkConfig",
     "TargetConfig",
     "World",
+    "make_target_behaviour",
     "run_emulator",
     "wind_from_speed_direction",
 ]
@@ -346,7 +347,17 @@ class EmulatorConfig:
 
 
 def _make_target(cfg: EmulatorConfig) -> tuple[TargetBehaviour, Callable[[float, float], None] | None]:
-    t = cfg.target
+    return make_target_behaviour(cfg.target, cfg.origin, cfg.seed)
+
+
+def make_target_behaviour(
+    t: TargetConfig, origin: Origin, seed: int
+) -> tuple[TargetBehaviour, Callable[[float, float], None] | None]:
+    """The ground vehicle of ``t`` (a replay translated to start at its start point about ``origin``;
+    the casual driver seeded with ``seed``) and, for the evasive one, its acceleration input.
+
+    Its clock starts at 0: step it by the world's time (the emulator's clock, or the SITL payload's
+    reference clock)."""
     if t.behaviour == "constant-velocity":
         h = math.radians(t.heading_deg)
         cv = ConstantVelocityTarget(
@@ -362,7 +373,7 @@ def _make_target(cfg: EmulatorConfig) -> tuple[TargetBehaviour, Callable[[float,
     if t.behaviour == "evasive":
         ev = EvasiveTarget(EvasiveConfig(north_m=t.north_m, east_m=t.east_m))
         return ev, ev.command_acceleration
-    return _make_recorded_target(cfg), None
+    return _make_recorded_target(t, origin, seed), None
 
 
 class _DelayedStart:
@@ -401,24 +412,23 @@ class _DelayedStart:
         return self._state
 
 
-def _make_recorded_target(cfg: EmulatorConfig) -> TargetBehaviour:
+def _make_recorded_target(t: TargetConfig, origin: Origin, seed: int) -> TargetBehaviour:
     """Replay (a recorded drive translated to start at the target's start) or the casual driver."""
-    t = cfg.target
     inner: TargetBehaviour
     if t.behaviour == "replay":
         assert t.log_path is not None
         inner = ReplayTarget(
             ReplayConfig(
                 path=str(t.log_path),
-                origin_lat_deg=cfg.origin.lat_deg,
-                origin_lon_deg=cfg.origin.lon_deg,
+                origin_lat_deg=origin.lat_deg,
+                origin_lon_deg=origin.lon_deg,
                 start_north_m=t.north_m,
                 start_east_m=t.east_m,
             )
         )
     else:
         inner = CasualDriverTarget(
-            CasualDriverConfig(seed=cfg.seed, north_m=t.north_m, east_m=t.east_m, initial_speed_mps=0.0)
+            CasualDriverConfig(seed=seed, north_m=t.north_m, east_m=t.east_m, initial_speed_mps=0.0)
         )
     return _DelayedStart(inner, t.start_time_s)
 
