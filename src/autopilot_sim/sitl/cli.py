@@ -39,22 +39,19 @@ from autopilot_sim.sitl.launcher import (
     find_sitl_binary,
     find_sitl_defaults,
 )
+from autopilot_sim.sitl.measured import (
+    SITL_AIRSPEED_CRUISE_MPS,
+    SITL_AIRSPEED_MIN_MPS,
+    SITL_ROLL_TIME_CONSTANT_S,
+)
 from autopilot_sim.sitl.payload import Payload, PayloadConfig
 from autopilot_sim.world import TargetConfig, wind_from_speed_direction
 from mavlink_io import AddressError, parse_address
 
-__all__ = ["SITL_PLANNER_AIRSPEED_MPS", "SITL_ROLL_TIME_CONSTANT_S", "build_parser", "main"]
+__all__ = ["build_parser", "main"]
 
 _log = logging.getLogger("autopilot_sim.sitl.cli")
 
-#: AIRSPEED_CRUISE / AIRSPEED_MIN this launcher gives SITL by default (docs/SITL.md "Airspeed").
-DEFAULT_AIRSPEED_CRUISE_MPS = 14.2
-DEFAULT_AIRSPEED_MIN_MPS = 12.0
-#: what the planner should be told SITL flies at those settings (still-air ground speed) [m/s].
-SITL_PLANNER_AIRSPEED_MPS = 15.0
-#: first-order roll time constant identified on SITL for 20 deg GUIDED steps (docs/SITL.md "Roll
-#: response"; 0.31 / 0.33 s, 10 deg steps 0.35 / 0.38 s) [s]; the planner's alpha_phi = 1 / 0.32.
-SITL_ROLL_TIME_CONSTANT_S = 0.32
 
 
 def _floats(text: str, what: str) -> tuple[float, ...]:
@@ -89,9 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--run-dir", type=Path, default=Path("sitl-run"), help="working directories go here")
     g.add_argument("--origin", default=None, metavar="LAT,LON,ALT", help="home of aircraft 1 (deg, deg, m)")
     g.add_argument("--home-spacing-m", type=float, default=50.0, help="homes this far apart to the East [m]")
-    g.add_argument("--airspeed-cruise", type=float, default=DEFAULT_AIRSPEED_CRUISE_MPS,
+    g.add_argument("--airspeed-cruise", type=float, default=SITL_AIRSPEED_CRUISE_MPS,
                    help="AIRSPEED_CRUISE [m/s]")
-    g.add_argument("--airspeed-min", type=float, default=DEFAULT_AIRSPEED_MIN_MPS, help="AIRSPEED_MIN")
+    g.add_argument("--airspeed-min", type=float, default=SITL_AIRSPEED_MIN_MPS, help="AIRSPEED_MIN")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="extra SITL parameter (repeatable)")
     g.add_argument("--step-timeout-scale", type=float, default=1.0, help="scale the take-off step bounds")
