@@ -25,7 +25,7 @@ from experiments.metrics import SteadyWindow, align, case_metrics
 from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
-from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
+from experiments.scenarios import AIRFRAMES, AUTOPILOTS, CaseSpec, RunOptions, parse_case_selection
 from gcs.config import PlannerConfig
 from planner.params import MHE_RESIDUAL_WEIGHTS
 
@@ -90,6 +90,13 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                    help="weights of eq. (10)'s measurement residuals (default: the daemon's, "
                         f"{PlannerConfig().mhe_residual_weights}; 'paper' is the plain norm of eq. (10), "
                         "so --lambda-d 10 --mhe-residual-weights paper flies the paper's formulation)")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="emulator",
+                   help="who flies: the bundled emulator, or two ArduPilot ArduPlane SITL aircraft "
+                        "(docs/SITL.md; default: %(default)s)")
+    p.add_argument("--sitl-binary", type=Path, default=None,
+                   help="the arduplane SITL binary for --autopilot arduplane-sitl (default: $ARDUPLANE_SITL)")
+    p.add_argument("--sitl-speedup", type=_positive, default=RunOptions().sitl_speedup,
+                   help="SITL's --speedup (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -128,6 +135,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         seeds=seeds, target_log=args.target_log, lockstep=not args.no_lockstep,
         case_timeout_s=args.case_timeout, jobs=jobs, lambda_d=args.lambda_d,
         mhe_residual_weights=args.mhe_residual_weights,
+        autopilot=args.autopilot, sitl_binary=args.sitl_binary, sitl_speedup=args.sitl_speedup,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -140,8 +148,9 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
     return {
         "protocol": f"{options.warmup_s:g} s warm-up (stationary target, discarded), then "
                     f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
-        "airframe": options.airframe,
-        "lockstep": str(options.lockstep),
+        "airframe": options.airframe if options.autopilot == "emulator" else
+                    f"ArduPlane SITL (ArduPilot's plane model), --speedup {options.sitl_speedup:g}",
+        "lockstep": str(options.lockstep and options.autopilot == "emulator"),
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
                              else f"{options.lambda_d:g}"),

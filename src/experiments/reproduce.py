@@ -58,7 +58,7 @@ def analyse_run(
     """Metrics (and, if ``draw``, figures) of a finished run."""
     truth = read_truth_log(record.paths.truth_log)
     run = read_run_log(record.paths.run_log)
-    window = SteadyWindow(options.warmup_s, options.steady_s)
+    window = SteadyWindow(options.warmup_s + record.window_offset_s, options.steady_s)
     aligned = align(truth, run, window)
     tracking, compute = case_metrics(aligned)
     figures: tuple[Path, ...] = ()
@@ -138,6 +138,10 @@ def _warm_caches(plans: Sequence[RunPlan], options: RunOptions, out_dir: Path, v
         paths = CasePaths(out_dir / "prebuild")
         paths.folder.mkdir(parents=True, exist_ok=True)
         config = daemon_config(plan.case, options.with_planner(planner), plan.seed, paths, 14550)
+        if options.autopilot == "arduplane-sitl":
+            from experiments.sitl_runner import sitl_daemon_config
+
+            config = sitl_daemon_config(plan.case, options.with_planner(planner), plan.seed, paths, 14550)
         paths.daemon_config.write_text(to_toml(config), encoding="utf-8")
         if verbose:
             print(f"preparing the {planner} planner (compiled once, cached)...", file=sys.stderr, flush=True)

@@ -71,6 +71,9 @@ class RunRecord:
     sim_time_s: float
     emulator_argv: tuple[str, ...]
     daemon_argv: tuple[str, ...]
+    #: the steady-state window starts this much later on the truth/run-log clock [s] (SITL: the
+    #: reference time of the hand-over; the emulator's world clock starts with the case: 0)
+    window_offset_s: float = 0.0
 
 
 def free_udp_port() -> int:
@@ -169,6 +172,11 @@ async def run_case(
     daemon_ready_timeout_s: float = 60.0,
 ) -> RunRecord:
     """Run one case to the end of its simulated duration; raises a ProcessError on failure."""
+    if options.autopilot == "arduplane-sitl":
+        from experiments.sitl_runner import run_case_sitl
+
+        daemon_program = programs.daemon if programs else None
+        return await run_case_sitl(case, seed, options, folder, daemon_program, progress)
     programs = programs or Programs.installed()
     paths, port, d_argv, e_argv = _prepare(case, seed, options, folder, programs)
     start = time.monotonic()

@@ -27,6 +27,7 @@ from planner.params import MHE_RESIDUAL_WEIGHTS
 
 __all__ = [
     "AIRFRAMES",
+    "AUTOPILOTS",
     "PLANNERS",
     "CaseSpec",
     "RunOptions",
@@ -35,6 +36,8 @@ __all__ = [
 ]
 
 PLANNERS: tuple[str, ...] = ("minmax", "standoff")
+#: who flies: the bundled emulator, or a team of ArduPilot ArduPlane SITL aircraft (docs/SITL.md).
+AUTOPILOTS: tuple[str, ...] = ("emulator", "arduplane-sitl")
 AIRFRAMES: tuple[str, ...] = ("6dof", "kinematic")
 
 _EAST = (1.0, 0.0)
@@ -119,6 +122,10 @@ class RunOptions:
         mhe_residual_weights: ``paper`` (eq. (10)'s plain norm) or ``noise`` (None: the daemon's
             default, gcs.config.PlannerConfig.mhe_residual_weights, ``noise``).
         daemon_extra_args / emulator_extra_args: passed through verbatim (expert use).
+        autopilot: ``emulator`` or ``arduplane-sitl`` (two SITL aircraft and their payload, started by
+            ``autopilot-sitl``; the emulator's airframe, lockstep and real-time factor do not apply).
+        sitl_binary: the arduplane SITL binary (None: ``$ARDUPLANE_SITL``).
+        sitl_speedup: SITL's ``--speedup``; the daemon's wall-clock waits are divided by it.
     """
 
     warmup_s: float = 30.0
@@ -140,8 +147,15 @@ class RunOptions:
     mhe_residual_weights: str | None = None
     daemon_extra_args: tuple[str, ...] = field(default=())
     emulator_extra_args: tuple[str, ...] = field(default=())
+    autopilot: str = "emulator"
+    sitl_binary: Path | None = None
+    sitl_speedup: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.autopilot not in AUTOPILOTS:
+            raise ScenarioError(f"unknown autopilot {self.autopilot!r}; choose from {', '.join(AUTOPILOTS)}")
+        if not (0.1 <= self.sitl_speedup <= 20.0):
+            raise ScenarioError("sitl_speedup must be in [0.1, 20]")
         if self.planner not in PLANNERS:
             raise ScenarioError(f"unknown planner {self.planner!r}; choose from {', '.join(PLANNERS)}")
         if self.airframe not in AIRFRAMES:

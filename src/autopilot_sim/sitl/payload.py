@@ -92,7 +92,7 @@ class PayloadConfig:
     target: TargetConfig = field(default_factory=TargetConfig)
     speedup: float = 1.0
     camera_rate_hz: float = 5.0
-    pose_rate_hz: float = 20.0
+    pose_rate_hz: float = 10.0
     seed: int = 0
     truth_log: Path | None = None
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
