@@ -334,31 +334,46 @@ class SitlTeam:
         return path
 
     async def _spawn(self, ac: SitlAircraftConfig, instance: int, wipe: bool) -> SitlAircraft:
-        wd = self._workdir(ac)
-        wd.mkdir(parents=True, exist_ok=True)
-        transport = await UdpTransport.open(("127.0.0.1", 0))
-        link = SitlLink(transport, ac.sysid)
-        output_path = wd / "sitl.out"
-        out = output_path.open("ab")
-        try:
-            proc = spawn_tied_to_parent(self._argv(ac, instance, transport.local_address, wipe), wd, out)
-        except OSError as exc:
-            out.close()
-            transport.close()
-            raise SitlError(f"SITL aircraft {ac.sysid}: cannot start {self.config.binary}: {exc}") from exc
-        craft = SitlAircraft(ac, instance, wd, proc, link, self.payload.get(ac.sysid), output_path, out)
-        craft._rx = asyncio.get_running_loop().create_task(
-            link.receive_forever(), name=f"sitl-{ac.sysid}-rx"
-        )
-        _log.info("SITL aircraft %d: pid %d, instance %d, in %s", ac.sysid, proc.pid, instance, wd)
-        return craft
+        return (await self._spawn_all([(ac, instance)], wipe))[0]
+
+    async def _spawn_all(self, which: list[tuple[SitlAircraftConfig, int]], wipe: bool) -> list[SitlAircraft]:
+        """Prepare every aircraft first (sockets, files), then start the processes back to back: at a
+        speed-up S, two boot clocks started d apart differ by S d, which GPS time does not show
+        (docs/SITL.md)."""
+        prepared = []
+        for ac, instance in which:
+            wd = self._workdir(ac)
+            wd.mkdir(parents=True, exist_ok=True)
+            transport = await UdpTransport.open(("127.0.0.1", 0))
+            output_path = wd / "sitl.out"
+            argv = self._argv(ac, instance, transport.local_address, wipe)
+            prepared.append((ac, instance, wd, transport, output_path, output_path.open("ab"), argv))
+        crafts: list[SitlAircraft] = []
+        for ac, instance, wd, transport, output_path, out, argv in prepared:
+            try:
+                proc = spawn_tied_to_parent(argv, wd, out)
+            except OSError as exc:
+                for _, _, _, t, _, o, _ in prepared[len(crafts):]:
+                    o.close()
+                    t.close()
+                what = f"SITL aircraft {ac.sysid}: cannot start {self.config.binary}: {exc}"
+                raise SitlError(what) from exc
+            link = SitlLink(transport, ac.sysid)
+            craft = SitlAircraft(ac, instance, wd, proc, link, self.payload.get(ac.sysid), output_path, out)
+            craft._rx = asyncio.get_running_loop().create_task(
+                link.receive_forever(), name=f"sitl-{ac.sysid}-rx"
+            )
+            crafts.append(craft)
+            self.aircraft[ac.sysid] = craft
+        for c in crafts:
+            _log.info("SITL aircraft %d: pid %d, instance %d, in %s", c.sysid, c.pid, c.instance, c.workdir)
+        return crafts
 
     async def start(self) -> None:
         """Start every aircraft's process and wait for its first HEARTBEAT."""
         taken = {a.instance for a in self.aircraft.values()}
         instances = _free_instances(len(self.config.aircraft), taken, self._rng)
-        for ac, inst in zip(self.config.aircraft, instances, strict=True):
-            self.aircraft[ac.sysid] = await self._spawn(ac, inst, self.config.wipe)
+        await self._spawn_all(list(zip(self.config.aircraft, instances, strict=True)), self.config.wipe)
         await asyncio.gather(*(self._await_boot(a) for a in self.aircraft.values()))
 
     async def _await_boot(self, craft: SitlAircraft) -> None:
