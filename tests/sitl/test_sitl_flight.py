@@ -278,8 +278,10 @@ async def test_tracks_the_moving_target_for_120_simulated_seconds(flight: Flight
     assert window[-1][0] - window[0][0] >= 120.0
     dist = [max(r.values()) for _, r, _ in window if len(r) == 2]
     errs = [e for _, _, e in window if e is not None]
-    # the paper's constant-velocity case: max r 169 m, estimation error 5.7 m (Table 3)
-    assert max(dist) <= 250.0, f"max distance {max(dist):.0f} m"
+    # the paper's constant-velocity case: max r 169 m, estimation error 5.7 m (Table 3); SITL's
+    # 300 s runs: 156-169 m (docs/SITL.md). The bound leaves room for slow solves on a loaded host
+    # (275 m seen at load average 15); a lost track would be 900 m behind the target by the end
+    assert max(dist) <= 350.0, f"max distance {max(dist):.0f} m"
     assert statistics.fmean(dist) <= 130.0
     assert statistics.fmean(errs) <= 15.0, f"mean estimation error {statistics.fmean(errs):.1f} m"
     ticks = [r for r in flight.engaged_ticks(start + 20.0)]
