@@ -36,6 +36,7 @@ import random
 import shutil
 import socket
 import subprocess
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -287,6 +288,11 @@ class SitlTeam:
         self.payload = dict(payload or {})
         self.aircraft: dict[int, SitlAircraft] = {}
         self._rng = random.Random()
+        # GPS time of SITL = --start-time (whole seconds) + its boot clock, which runs at the
+        # speed-up: an instance (re)started d wall seconds after the team must start S d "GPS seconds"
+        # later, or the daemon's GPS-time clock offsets are off by (S - 1) d (docs/SITL.md, "clocks")
+        self._wall0 = time.time()
+        self._epoch0 = int(self._wall0)
 
     async def __aenter__(self) -> SitlTeam:
         try:
@@ -317,6 +323,7 @@ class SitlTeam:
             "--serial0", f"udpclient:{cfg.gcs[0]}:{cfg.gcs[1]}",
             "--serial1", "none" if payload is None else f"udpclient:{payload[0]}:{payload[1]}",
             "--serial2", f"udpclient:{control[0]}:{control[1]}",
+            "--start-time", str(self._epoch0 + round(cfg.speedup * (time.time() - self._wall0))),
         ]  # fmt: skip
         if wipe:
             argv.append("-w")
