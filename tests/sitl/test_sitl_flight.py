@@ -86,6 +86,18 @@ class Flight:
         hb = self.link(sysid).heartbeat
         return None if hb is None else hb.custom_mode
 
+    async def both_tracking(self) -> None:
+        """Precondition of the tests that change something: both aircraft in GUIDED and commanded
+        (the operator re-engages if an earlier test left one out)."""
+        def tracking() -> bool:
+            streamer = self.daemon.streamer
+            return all(self.mode(s) == MODE_GUIDED and streamer.command(s) is not None for s in (1, 2))
+
+        if not tracking():
+            self.payload.send_detections = True
+            self.daemon.operator_command("engage")
+        await self.wait("both aircraft in GUIDED and commanded", tracking, 60.0)
+
     def engaged_ticks(self, since_s: float) -> list[dict[str, Any]]:
         return [r for r in self.ticks if r["t_s"] >= since_s and r["phase"] == "engaged"]
 
@@ -248,8 +260,10 @@ async def test_roll_setpoints_are_honoured_with_the_right_sign_and_a_short_lag(f
         c = np.array(cmd)[idx]
         big = np.abs(c) > math.radians(5.0)
         agree = float(np.mean(np.sign(c[big]) == np.sign(r_arr[big])))
-        # ArduPlane's roll loop: ~0.2 s dead time, ~0.3 s time constant (docs/SITL.md)
-        assert 0.1 <= lag <= 1.0, f"aircraft {s}: best-fit lag {lag:.2f} s"
+        # ArduPlane's roll loop: ~0.2 s dead time, ~0.3 s time constant, 90 deg/s rate limit on the
+        # planner's +-35 deg reversals (docs/SITL.md); 0.45-0.5 s measured at speed-up 1, up to 1.25 s
+        # at speed-up 2 on a loaded host (the daemon's latency is estimated from the wall)
+        assert 0.1 <= lag <= 1.5, f"aircraft {s}: best-fit lag {lag:.2f} s"
         assert agree >= 0.9, f"aircraft {s}: sign agreement {agree:.1%}"
         assert math.degrees(rms) <= 10.0, f"aircraft {s}: RMS {math.degrees(rms):.1f} deg at lag {lag:.2f} s"
 
@@ -292,6 +306,7 @@ async def test_tracks_the_moving_target_for_120_simulated_seconds(flight: Flight
 
 
 async def test_an_operators_mode_change_stops_the_commanding_of_that_aircraft(flight: Flight) -> None:
+    await flight.both_tracking()
     other = flight.link(2)
     since = time.monotonic()
     await other.command(dialect.MAV_CMD_DO_SET_MODE, (dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_LOITER))
@@ -299,11 +314,16 @@ async def test_an_operators_mode_change_stops_the_commanding_of_that_aircraft(fl
     await flight.wait("the daemon stops streaming to aircraft 2",
                       lambda: flight.daemon.streamer.command(2) is None, 10.0)
     t_change = flight.ref_now_s()
-    await flight.wait_vehicle_s(8.0)
+    # aircraft 1 goes on alone (after a fresh planner warm-up on a daemon that restarts its estimator
+    # on a team change: issue 9's estimation-window work removes that gap)
+    await flight.wait(
+        "aircraft 1 commanded alone",
+        lambda: any(r["t_s"] > t_change + 1.0 and r["commanded_sysids"] == [1] for r in flight.ticks),
+        20.0,
+    )
+    await flight.wait_vehicle_s(3.0)
     later = [r for r in flight.ticks if r["t_s"] > t_change + 1.0]
-    assert later
     assert all(2 not in r["commanded_sysids"] for r in later)
-    assert any(1 in r["commanded_sysids"] for r in later), "aircraft 1 is still commanded"
     assert all(h.custom_mode == MODE_LOITER for h in other.heartbeats if h.wall_s > since + 1.0)
     # the operator hands it back
     flight.daemon.operator_command("engage")
@@ -315,8 +335,15 @@ async def test_an_operators_mode_change_stops_the_commanding_of_that_aircraft(fl
 async def test_stale_detections_stop_all_commanding_and_arduplane_flies_its_own_navigation(
     flight: Flight,
 ) -> None:
+    await flight.both_tracking()
+    n_events = len(flight.events)
     flight.payload.send_detections = False
-    await flight.wait("commanding stops", lambda: not flight.daemon.streamer.sysids, 10.0)
+    await flight.wait(
+        "the daemon reports the target lost and stops commanding",
+        lambda: any(e["what"].startswith("target not seen") for e in flight.events[n_events:])
+        and not flight.daemon.streamer.sysids,
+        10.0,
+    )
     last_cmd = {}
     for r in reversed(flight.ticks):
         if r["roll_cmd_mav_rad"] is not None:
