@@ -28,7 +28,7 @@ from experiments.metrics import SteadyWindow, align, case_metrics
 from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
-from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
+from experiments.scenarios import AIRFRAMES, AUTOPILOTS, CaseSpec, RunOptions, parse_case_selection
 from gcs.config import PlannerConfig
 from planner.blas import use_single_thread_blas
 from planner.params import FIRST_ORDER_POLICIES, MHE_RESIDUAL_WEIGHTS, RESTART_RULES
@@ -101,6 +101,13 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--restart-rule", choices=RESTART_RULES, default=None,
                    help="'daemon' (default: capped attempts, cold and boundary starts, 0.5 s) or 'paper' "
                         "(140 iterations for every attempt, up to 4 random restarts, T_s of wall time)")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="emulator",
+                   help="who flies: the bundled emulator, or two ArduPilot ArduPlane SITL aircraft "
+                        "(docs/SITL.md; default: %(default)s)")
+    p.add_argument("--sitl-binary", type=Path, default=None,
+                   help="the arduplane SITL binary for --autopilot arduplane-sitl (default: $ARDUPLANE_SITL)")
+    p.add_argument("--sitl-speedup", type=_positive, default=RunOptions().sitl_speedup,
+                   help="SITL's --speedup (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -147,6 +154,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         case_timeout_s=args.case_timeout, jobs=jobs, lambda_d=args.lambda_d,
         mhe_residual_weights=args.mhe_residual_weights,
         first_order_policy=args.first_order_policy, restart_rule=args.restart_rule,
+        autopilot=args.autopilot, sitl_binary=args.sitl_binary, sitl_speedup=args.sitl_speedup,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -159,8 +167,9 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
     return {
         "protocol": f"{options.warmup_s:g} s warm-up (stationary target, discarded), then "
                     f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
-        "airframe": options.airframe,
-        "lockstep": str(options.lockstep),
+        "airframe": options.airframe if options.autopilot == "emulator" else
+                    f"ArduPlane SITL (ArduPilot's plane model), --speedup {options.sitl_speedup:g}",
+        "lockstep": str(options.lockstep and options.autopilot == "emulator"),
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
                              else f"{options.lambda_d:g}"),
