@@ -13,13 +13,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from planner.models import Vec, output_map, simulate
+from planner.models import ProblemCoefficients, Vec, is_symbolic, output_map, simulate
 from planner.params import TrackingParams
+
+#: TrackingParams, or the same numbers as floats or symbols (planner.models.ProblemCoefficients)
+Params = TrackingParams | ProblemCoefficients
 
 __all__ = ["condensed_cost", "squared_distances", "stage_cost", "tracking_cost"]
 
 
-def squared_distances(x: Vec, params: TrackingParams) -> list[Any]:
+def squared_distances(x: Vec, params: Params) -> list[Any]:
     """r_j^2 = ||p_j - p_g||^2 + h_j^2 for each aircraft j (eq. 9) [m^2]."""
     n = params.n_aircraft
     ge, gn = x[4 * n], x[4 * n + 1]
@@ -31,7 +34,7 @@ def squared_distances(x: Vec, params: TrackingParams) -> list[Any]:
     return out
 
 
-def stage_cost(x: Vec, params: TrackingParams) -> Any:
+def stage_cost(x: Vec, params: Params) -> Any:
     """g(x) of eq. (9) [m^2] (generalised to N aircraft, see the module docstring)."""
     r2 = squared_distances(x, params)
     if len(r2) == 1:
@@ -52,7 +55,7 @@ def tracking_cost(
     future_inputs: Sequence[Vec],
     accelerations: Sequence[Vec],
     outputs: Sequence[Vec],
-    params: TrackingParams,
+    params: Params,
 ) -> Any:
     """J_k of eq. (10) given the state trajectory.
 
@@ -85,15 +88,17 @@ def tracking_cost(
         total = total + params.lambda_u * sum((u[j] - x[4 * j + 3]) ** 2 for j in range(n))
     for d in accelerations:
         total = total - params.lambda_d * _sqnorm(d, 2)
-    # per-channel weights of the measurement residual: aircraft j's (E, N, psi, phi), then the target's
+    # per-channel weights of the measurement residual: aircraft j's (E, N, psi, phi), then the target's;
+    # a numeric weight 1 is left out of the expression (the paper's J_k stays the same expression), a
+    # symbolic one (a runtime parameter) is always there
     w_angle = params.angle_residual_weight
-    weights = [w_angle if i < 4 * n and i % 4 >= 2 else 1.0 for i in range(m)]
+    weighted = is_symbolic(w_angle) or w_angle != 1.0
+    angle = [weighted and i < 4 * n and i % 4 >= 2 for i in range(m)]
     for ell in range(big_l + 1):
         cx = output_map(states[ell], n)
         y = outputs[ell]
-        # (weight 1 is left out of the expression: the paper's J_k stays the same expression)
-        total = total - params.lambda_n * sum((y[i] - cx[i]) ** 2 if weights[i] == 1.0
-                                              else weights[i] * (y[i] - cx[i]) ** 2 for i in range(m))
+        total = total - params.lambda_n * sum(w_angle * (y[i] - cx[i]) ** 2 if angle[i]
+                                              else (y[i] - cx[i]) ** 2 for i in range(m))
     return total
 
 
@@ -104,7 +109,7 @@ def condensed_cost(
     accelerations: Sequence[Vec],
     wind: Vec,
     outputs: Sequence[Vec],
-    params: TrackingParams,
+    params: Params,
 ) -> Any:
     """J_k of eq. (10) with the states eliminated by forward simulation from x_{k-L} (eq. 11's arguments).
 

@@ -24,13 +24,22 @@ Equations:
 * Acceleration set D: ``||v + d Ts|| <= v_bar``, ``|d|_inf <= d_bar``; wind set W, eq. (1):
   ``||w|| <= 0.5 min_j s_j``.
 * Measurement map, eq. (8): ``y = C x`` with ``C = [I_{4N+2} 0_{(4N+2) x 2}]``.
+
+Runtime coefficients: :class:`ProblemCoefficients` holds every per-flight number that the dynamics,
+the sets D, W, U and the cost of eq. (10) use (airspeeds, altitudes, the Phi/Gamma entries of each
+aircraft's roll loop, weights, bounds), as floats or as CasADi symbols
+(:func:`symbolic_coefficients`). The functions below take it wherever they take TrackingParams, so
+the compiled MPC/MHE problem has these numbers as runtime parameters instead of constants (one build
+per shape N, L, K; see planner.mpcmhe). :func:`problem_coefficients` computes them from
+TrackingParams by the same code that the TrackingParams path runs, so both give the same values.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -39,14 +48,17 @@ from numpy.typing import NDArray
 from planner.params import TrackingParams
 
 __all__ = [
+    "ProblemCoefficients",
     "accel_set_constraints",
     "is_symbolic",
     "measurement_matrix",
     "orientation_zoh",
     "output_map",
+    "problem_coefficients",
     "project_to_accel_set",
     "simulate",
     "stacked_step",
+    "symbolic_coefficients",
     "target_matrices",
     "target_step",
     "uav_continuous_dynamics",
@@ -140,18 +152,27 @@ def uav_step(
 
     Position: second-order Lie series (eq. 3, signs corrected); heading and roll: exact Phi/Gamma.
     """
+    phi_m, gamma = orientation_zoh(speed_mps, roll_bandwidth_per_s, gravity_mps2, sample_period_s)
+    return _uav_step(xi, u, wind, speed_mps, gravity_mps2, sample_period_s,
+                     (phi_m[0, 1], phi_m[1, 1], gamma[0], gamma[1]))
+
+
+def _uav_step(xi: Vec, u: Any, wind: Vec, speed_mps: Any, gravity_mps2: Any, sample_period_s: Any,
+              zoh: tuple[Any, Any, Any, Any]) -> Vec:
+    """:func:`uav_step` with the roll loop's (Phi_01, Phi_11, Gamma_0, Gamma_1) given (Phi_00 = 1,
+    Phi_10 = 0); numbers or symbols."""
     east, north, psi, phi = xi[0], xi[1], xi[2], xi[3]
     t = sample_period_s
     g = gravity_mps2
     c, s = _cos(psi), _sin(psi)
-    phi_m, gamma = orientation_zoh(speed_mps, roll_bandwidth_per_s, gravity_mps2, sample_period_s)
+    phi01, phi11, gamma0, gamma1 = zoh
     half_t2 = 0.5 * t * t
     return vector(
         [
             east + t * (speed_mps * c + wind[0]) + half_t2 * (-g * phi * s),
             north + t * (speed_mps * s + wind[1]) + half_t2 * (g * phi * c),
-            phi_m[0, 0] * psi + phi_m[0, 1] * phi + gamma[0] * u,
-            phi_m[1, 1] * phi + gamma[1] * u,
+            psi + phi01 * phi + gamma0 * u,
+            phi11 * phi + gamma1 * u,
         ]
     )
 
@@ -182,7 +203,7 @@ def target_step(eta: Vec, d: Vec, sample_period_s: float) -> Vec:
     )
 
 
-def accel_set_constraints(velocity: Vec, d: Vec, params: TrackingParams) -> Vec:
+def accel_set_constraints(velocity: Vec, d: Vec, params: TrackingParams | ProblemCoefficients) -> Vec:
     """The set D of sec. 0.2.2 as five scaled inequalities c(v, d) >= 0 (d in D iff all hold).
 
     Order: (d_bar - d_1, d_bar + d_1, d_bar - d_2, d_bar + d_2) / d_bar, then
@@ -204,7 +225,7 @@ def accel_set_constraints(velocity: Vec, d: Vec, params: TrackingParams) -> Vec:
     )
 
 
-def wind_constraint(wind: Vec, params: TrackingParams) -> Vec:
+def wind_constraint(wind: Vec, params: TrackingParams | ProblemCoefficients) -> Vec:
     """The set W of eq. (1) as one scaled inequality (w_max^2 - ||w||^2) / w_max^2 >= 0."""
     wmax = params.max_wind_mps
     return vector([(wmax * wmax - wind[0] * wind[0] - wind[1] * wind[1]) / (wmax * wmax)])
@@ -235,21 +256,25 @@ def project_to_accel_set(
 # ------------------------------------------------------------------------------------------ stacked
 
 
-def stacked_step(x: Vec, u: Vec, d: Vec, wind: Vec, params: TrackingParams) -> Vec:
+def stacked_step(x: Vec, u: Vec, d: Vec, wind: Vec, params: TrackingParams | ProblemCoefficients) -> Vec:
     """x+ = f(x, u, d) of sec. 0.2.2 for N aircraft: x = (xi_1, ..., xi_N, eta) of length 4N + 4."""
     n = params.n_aircraft
     items: list[object] = []
     for j in range(n):
         xi = [x[4 * j + i] for i in range(4)]
-        nxt = uav_step(
-            xi,
-            u[j],
-            wind,
-            params.airspeeds_mps[j],
-            params.roll_bandwidth_per_s[j],
-            params.gravity_mps2,
-            params.sample_period_s,
-        )
+        if isinstance(params, ProblemCoefficients):
+            nxt = _uav_step(xi, u[j], wind, params.airspeeds_mps[j], params.gravity_mps2,
+                            params.sample_period_s, params.roll_loops[j])
+        else:
+            nxt = uav_step(
+                xi,
+                u[j],
+                wind,
+                params.airspeeds_mps[j],
+                params.roll_bandwidth_per_s[j],
+                params.gravity_mps2,
+                params.sample_period_s,
+            )
         items.extend(nxt[i] for i in range(4))
     eta = [x[4 * n + i] for i in range(4)]
     nxt_eta = target_step(eta, d, params.sample_period_s)
@@ -258,7 +283,11 @@ def stacked_step(x: Vec, u: Vec, d: Vec, wind: Vec, params: TrackingParams) -> V
 
 
 def simulate(
-    x0: Vec, u_seq: Sequence[Vec], d_seq: Sequence[Vec], wind: Vec, params: TrackingParams
+    x0: Vec,
+    u_seq: Sequence[Vec],
+    d_seq: Sequence[Vec],
+    wind: Vec,
+    params: TrackingParams | ProblemCoefficients,
 ) -> list[Vec]:
     """States x_0, ..., x_M under inputs u_0..u_{M-1} and target accelerations d_0..d_{M-1} (M + 1 states)."""
     if len(u_seq) != len(d_seq):
@@ -283,3 +312,133 @@ def measurement_matrix(n_aircraft: int) -> FloatArray:
 def output_map(x: Vec, n_aircraft: int) -> Vec:
     """C x of eq. (8) (no matrix product, so it stays cheap on symbols)."""
     return vector([x[i] for i in range(4 * n_aircraft + 2)])
+
+
+# ------------------------------------------------------------------------------------ coefficients
+
+
+@dataclass(frozen=True, slots=True)
+class ProblemCoefficients:
+    """The per-flight numbers of the tracking problem (eq. 2-11) for N aircraft and horizons L, K:
+    floats (:func:`problem_coefficients`) or CasADi SX symbols (:func:`symbolic_coefficients`).
+
+    Attribute names are TrackingParams' where the meaning is the same, so the models and the cost
+    take either. The shape (``n_aircraft``, ``past_horizon``, ``future_horizon``) is structural;
+    everything else is a value (:attr:`VALUE_FIELDS` order in :meth:`vector`).
+
+    Attributes:
+        airspeeds_mps: s_j [m/s].
+        altitudes_m: h_j [m].
+        roll_loops: per aircraft (Phi_01, Phi_11, Gamma_0, Gamma_1) of its heading/roll loop
+            (:func:`orientation_zoh`; the roll bandwidth and T_s enter only through them).
+        gravity_mps2, sample_period_s, beta1, beta2, lambda_u, lambda_d, lambda_n: as TrackingParams.
+        angle_residual_weight: TrackingParams.angle_residual_weight (1 with the paper's weights).
+        future_lambda_d_extra: lambda_d' - lambda_d, the extra weight of the future accelerations
+            (0 = the paper's single lambda_d; see planner.mpcmhe.MpcMheProblem).
+        max_roll_rad, max_target_accel_mps2, max_target_speed_mps, max_wind_mps: the bounds of U, D, W.
+    """
+
+    n_aircraft: int
+    past_horizon: int
+    future_horizon: int
+    airspeeds_mps: tuple[Any, ...]
+    altitudes_m: tuple[Any, ...]
+    roll_loops: tuple[tuple[Any, Any, Any, Any], ...]
+    gravity_mps2: Any
+    sample_period_s: Any
+    beta1: Any
+    beta2: Any
+    lambda_u: Any
+    lambda_d: Any
+    lambda_n: Any
+    angle_residual_weight: Any
+    future_lambda_d_extra: Any
+    max_roll_rad: Any
+    max_target_accel_mps2: Any
+    max_target_speed_mps: Any
+    max_wind_mps: Any
+
+    #: the scalar value fields, in the order of :meth:`vector` (after 6 entries per aircraft)
+    SCALAR_FIELDS: ClassVar[tuple[str, ...]] = (
+        "gravity_mps2", "sample_period_s", "beta1", "beta2", "lambda_u", "lambda_d", "lambda_n",
+        "angle_residual_weight", "future_lambda_d_extra", "max_roll_rad", "max_target_accel_mps2",
+        "max_target_speed_mps", "max_wind_mps",
+    )
+
+    @staticmethod
+    def size(n_aircraft: int) -> int:
+        """Length of :meth:`vector` for N aircraft: 6 per aircraft and 13 scalars."""
+        return 6 * n_aircraft + len(ProblemCoefficients.SCALAR_FIELDS)
+
+    def vector(self) -> FloatArray:
+        """The values as one float64 vector: per aircraft (s_j, h_j, Phi_01, Phi_11, Gamma_0, Gamma_1),
+        then :attr:`SCALAR_FIELDS`."""
+        per = [v for j in range(self.n_aircraft)
+               for v in (self.airspeeds_mps[j], self.altitudes_m[j], *self.roll_loops[j])]
+        values = per + [getattr(self, name) for name in self.SCALAR_FIELDS]
+        return np.array([float(v) for v in values], dtype=np.float64)
+
+    @property
+    def state_dim(self) -> int:
+        return 4 * self.n_aircraft + 4
+
+    @property
+    def output_dim(self) -> int:
+        return 4 * self.n_aircraft + 2
+
+
+def problem_coefficients(params: TrackingParams, future_lambda_d: float | None = None) -> ProblemCoefficients:
+    """The coefficients of ``params`` as floats (computed as the TrackingParams path computes them).
+
+    ``future_lambda_d``: weight of the future accelerations if it differs from lambda_d (None: the
+    paper's single lambda_d)."""
+    loops = []
+    for j in range(params.n_aircraft):
+        phi_m, gamma = orientation_zoh(params.airspeeds_mps[j], params.roll_bandwidth_per_s[j],
+                                       params.gravity_mps2, params.sample_period_s)
+        loops.append((float(phi_m[0, 1]), float(phi_m[1, 1]), float(gamma[0]), float(gamma[1])))
+    extra = 0.0
+    if future_lambda_d is not None and future_lambda_d != params.lambda_d:
+        extra = future_lambda_d - params.lambda_d
+    return ProblemCoefficients(
+        n_aircraft=params.n_aircraft,
+        past_horizon=params.past_horizon,
+        future_horizon=params.future_horizon,
+        airspeeds_mps=tuple(float(v) for v in params.airspeeds_mps),
+        altitudes_m=tuple(float(v) for v in params.altitudes_m),
+        roll_loops=tuple(loops),
+        gravity_mps2=params.gravity_mps2,
+        sample_period_s=params.sample_period_s,
+        beta1=params.beta1,
+        beta2=params.beta2,
+        lambda_u=params.lambda_u,
+        lambda_d=params.lambda_d,
+        lambda_n=params.lambda_n,
+        angle_residual_weight=params.angle_residual_weight,
+        future_lambda_d_extra=extra,
+        max_roll_rad=params.max_roll_rad,
+        max_target_accel_mps2=params.max_target_accel_mps2,
+        max_target_speed_mps=params.max_target_speed_mps,
+        max_wind_mps=params.max_wind_mps,
+    )
+
+
+def symbolic_coefficients(n_aircraft: int, past_horizon: int,
+                          future_horizon: int) -> tuple[ProblemCoefficients, ca.SX]:
+    """Coefficients whose values are the entries of one SX column (returned too), laid out as
+    :meth:`ProblemCoefficients.vector`."""
+    theta = ca.SX.sym("theta", ProblemCoefficients.size(n_aircraft))
+    per = [[theta[6 * j + i] for i in range(6)] for j in range(n_aircraft)]
+    off = 6 * n_aircraft
+    scalars = {name: theta[off + i] for i, name in enumerate(ProblemCoefficients.SCALAR_FIELDS)}
+    coeffs = ProblemCoefficients(
+        n_aircraft=n_aircraft,
+        past_horizon=past_horizon,
+        future_horizon=future_horizon,
+        airspeeds_mps=tuple(row[0] for row in per),
+        altitudes_m=tuple(row[1] for row in per),
+        roll_loops=tuple((row[2], row[3], row[4], row[5]) for row in per),
+        **scalars,
+    )
+    return coeffs, theta
+

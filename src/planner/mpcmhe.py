@@ -26,7 +26,14 @@ Numerical conditioning (not changing the problem): positions are expressed relat
 measured position at k - L and headings are unwrapped over the window and re-referenced to the
 first measured heading's 2 pi branch; results are mapped back to the caller's frame.
 
-Thread safety: one lock per instance serialises :meth:`MpcMhe.step` and :meth:`MpcMhe.reset`.
+Build once per shape: every per-flight number (airspeeds, altitudes, roll-loop coefficients, weights,
+noise weighting, bounds; planner.models.ProblemCoefficients) is a runtime parameter of the compiled
+functions, appended to the data of p, so one build serves any values for a given (N, L, K) and
+tuning (:func:`shared_problem` keeps one per process), and :meth:`MpcMhe.reparameterise` changes the
+values of a running controller without a build and without losing its window.
+
+Thread safety: one lock per instance serialises :meth:`MpcMhe.step`, :meth:`MpcMhe.reset` and
+:meth:`MpcMhe.reparameterise`.
 """
 
 from __future__ import annotations
@@ -43,11 +50,18 @@ from numpy.typing import NDArray
 
 from planner.cost import condensed_cost
 from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings, _Evaluator
-from planner.models import accel_set_constraints, simulate, stacked_step, wind_constraint
+from planner.models import (
+    accel_set_constraints,
+    problem_coefficients,
+    simulate,
+    stacked_step,
+    symbolic_coefficients,
+    wind_constraint,
+)
 from planner.params import SolverOptions, TrackingParams
 from planner.types import Measurement, PlanResult, PlanStatus
 
-__all__ = ["MpcMhe", "MpcMheProblem", "MpcMheTuning"]
+__all__ = ["MpcMhe", "MpcMheProblem", "MpcMheTuning", "shared_problem"]
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -96,22 +110,37 @@ class MpcMheTuning:
     compile: CompileMode = "auto"
 
 
+def _check_future_lambda_d(future_lambda_d: float | None) -> None:
+    if future_lambda_d is not None and not (math.isfinite(future_lambda_d) and future_lambda_d > 0.0):
+        raise ValueError("future_lambda_d must be finite and > 0")
+
+
 class MpcMheProblem:
-    """The symbolic min-max problem of eq. (11) for given parameters, built once.
+    """The symbolic min-max problem of eq. (11) for one shape (N, L, K), built once.
+
+    Every per-flight number is a runtime parameter (planner.models.ProblemCoefficients), so the
+    problem serves any TrackingParams of its shape (:meth:`accepts`); ``params`` and
+    ``future_lambda_d`` are only the default values (:meth:`coefficients`). The compiled functions,
+    and so their disk cache entry (planner.minmax), depend on the shape and ``tuning`` alone.
 
     Layout:
         u = (u_k, ..., u_{k+K-1}) each of length N (time-major).
         z = (x_{k-L} (4N+4), d_{k-L}, ..., d_{k+K-1} (2 each), w (2)).
-        p = (u_{k-L}, ..., u_{k-1} (N each), y_{k-L}, ..., y_k (4N+2 each)).
+        p = (u_{k-L}, ..., u_{k-1} (N each), y_{k-L}, ..., y_k (4N+2 each), theta), ``n_data`` entries
+        of data then the ``n_theta`` coefficients theta (ProblemCoefficients.vector).
     """
 
     def __init__(self, params: TrackingParams, tuning: MpcMheTuning | None = None, *,
-                 future_lambda_d: float | None = None) -> None:
-        if future_lambda_d is not None and not (math.isfinite(future_lambda_d) and future_lambda_d > 0.0):
-            raise ValueError("future_lambda_d must be finite and > 0")
+                 future_lambda_d: float | None = None, runtime_values: bool = True) -> None:
+        _check_future_lambda_d(future_lambda_d)
         self.params = params
+        #: False: ``params``' values are constants of the build instead of runtime parameters (the
+        #: build before runtime parameters, one per value set; for comparisons: planner-bench --baked).
+        #: theta is then still part of p but ignored, and only ``params`` itself is accepted.
+        self.runtime_values = runtime_values
         #: weight of the future accelerations d_k..d_{k+K-1} in eq. (10) if it differs from lambda_d
-        #: (a deviation from the paper, None = the paper's single lambda_d; see planner-bench).
+        #: (a deviation from the paper, None = the paper's single lambda_d; see planner-bench); the
+        #: default of :meth:`coefficients`, a runtime value like the others.
         self.future_lambda_d = future_lambda_d
         self.tuning = tuning or MpcMheTuning()
         n = params.n_aircraft
@@ -122,32 +151,36 @@ class MpcMheProblem:
         self.n_u = big_k * n
         self.n_d = 2 * (big_l + big_k)
         self.n_z = nx + self.n_d + 2
-        self.n_p = big_l * n + (big_l + 1) * ny
+        self.n_data = big_l * n + (big_l + 1) * ny
+        sym_coeffs, theta = symbolic_coefficients(n, big_l, big_k)
+        coeffs = sym_coeffs if runtime_values else problem_coefficients(params, future_lambda_d)
+        self.n_theta = int(theta.numel())
+        self.n_p = self.n_data + self.n_theta
         u = ca.SX.sym("u", self.n_u)
         z = ca.SX.sym("z", self.n_z)
-        p = ca.SX.sym("p", self.n_p)
+        data = ca.SX.sym("p", self.n_data)
+        p = ca.vertcat(data, theta)
         x0 = z[:nx]
         d_list = [z[nx + 2 * i: nx + 2 * i + 2] for i in range(big_l + big_k)]
         w = z[nx + self.n_d: nx + self.n_d + 2]
         u_future = [u[n * i: n * i + n] for i in range(big_k)]
-        u_past = [p[n * i: n * i + n] for i in range(big_l)]
+        u_past = [data[n * i: n * i + n] for i in range(big_l)]
         off = big_l * n
-        y_list = [p[off + ny * i: off + ny * i + ny] for i in range(big_l + 1)]
-        cost = condensed_cost(x0, u_past, u_future, d_list, w, y_list, params)
-        if future_lambda_d is not None and future_lambda_d != params.lambda_d:
-            extra = future_lambda_d - params.lambda_d
-            cost = cost - extra * sum(ca.dot(d, d) for d in d_list[big_l:])
-        states = simulate(x0, u_past + u_future, d_list, w, params)
-        ubar = params.max_roll_rad
+        y_list = [data[off + ny * i: off + ny * i + ny] for i in range(big_l + 1)]
+        cost = condensed_cost(x0, u_past, u_future, d_list, w, y_list, coeffs)
+        # future accelerations weighted by lambda_d + extra (extra = 0: the paper's J_k, same values)
+        cost = cost - coeffs.future_lambda_d_extra * sum(ca.dot(d, d) for d in d_list[big_l:])
+        states = simulate(x0, u_past + u_future, d_list, w, coeffs)
+        ubar = coeffs.max_roll_rad
         fu: ca.SX = ca.vertcat((ubar - u) / ubar, (ubar + u) / ubar)
         fz_items = []
         for i, d in enumerate(d_list):
             vel = states[i][4 * n + 2: 4 * n + 4]
-            fz_items.append(accel_set_constraints(vel, d, params))
-        fz_items.append(wind_constraint(w, params))
+            fz_items.append(accel_set_constraints(vel, d, coeffs))
+        fz_items.append(wind_constraint(w, coeffs))
         fz: ca.SX = ca.vertcat(*fz_items)  # type: ignore[assignment]
         scale = self.tuning.objective_scale
-        name = f"mpcmhe_n{n}_l{big_l}_k{big_k}"
+        name = f"mpcmhe_n{n}_l{big_l}_k{big_k}" + ("" if runtime_values else "_baked")
         self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
         traj = ca.Function("traj", [u, z, p], [ca.densify(ca.horzcat(*states).T), cost])
         # buffer interface (no DM conversions: ~10x faster than traj(u, z, p)); its buffers are
@@ -155,12 +188,57 @@ class MpcMheProblem:
         self._traj = _Evaluator(traj)
         self._traj_lock = threading.Lock()
 
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(N, L, K): what the build depends on (with ``tuning``)."""
+        return self.n, self.L, self.K
+
+    def accepts(self, params: TrackingParams, future_lambda_d: float | None = None) -> bool:
+        """True if the problem can solve for ``params`` (and ``future_lambda_d``): any values of its
+        shape, or only its own values if they are baked in (``runtime_values`` False)."""
+        if not self.runtime_values:
+            return params == self.params and future_lambda_d == self.future_lambda_d
+        return (params.n_aircraft, params.past_horizon, params.future_horizon) == self.shape
+
+    def coefficients(self, params: TrackingParams | None = None,
+                     future_lambda_d: float | None = None) -> FloatArray:
+        """theta for ``params`` (default: the problem's own params and future_lambda_d)."""
+        if params is None:
+            params, future_lambda_d = self.params, self.future_lambda_d
+        if not self.accepts(params, future_lambda_d):
+            raise ValueError("these params (shape or, for a baked problem, values) do not fit this problem")
+        return problem_coefficients(params, future_lambda_d).vector()
+
+    def parameters(self, data: FloatArray, theta: FloatArray | None = None) -> FloatArray:
+        """p = (data, theta); theta defaults to :meth:`coefficients` ()."""
+        data = np.asarray(data, dtype=np.float64).reshape(-1)
+        if data.shape != (self.n_data,):
+            raise ValueError(f"data must have length {self.n_data}, got {data.shape}")
+        return np.concatenate([data, self.coefficients() if theta is None else theta])
+
     def trajectory(self, u: FloatArray, z: FloatArray, p: FloatArray) -> tuple[FloatArray, float]:
         """States x_{k-L}, ..., x_{k+K} ((L+K+1, 4N+4)) and the unscaled J_k at (u, z)."""
         with self._traj_lock:
             states, cost = self._traj(np.asarray(u, float).reshape(-1), np.asarray(z, float).reshape(-1),
                                       np.asarray(p, float).reshape(-1))
             return states.copy(), float(cost[0])
+
+
+_SHARED: dict[tuple[int, int, int, MpcMheTuning], MpcMheProblem] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_problem(params: TrackingParams, tuning: MpcMheTuning | None = None) -> MpcMheProblem:
+    """The process-wide MpcMheProblem of ``params``' shape and ``tuning``, built on first use (a
+    compile, or a load from the disk cache) and reused for any values afterwards."""
+    tun = tuning or MpcMheTuning()
+    key = (params.n_aircraft, params.past_horizon, params.future_horizon, tun)
+    with _SHARED_LOCK:
+        problem = _SHARED.get(key)
+        if problem is None:
+            problem = MpcMheProblem(params, tun)
+            _SHARED[key] = problem
+        return problem
 
 
 @dataclass(slots=True)
@@ -177,7 +255,10 @@ class MpcMhe:
         params: the tracking problem (Table 1 defaults).
         options: solver and restart options (defaults if None).
         tuning: numerical knobs (defaults if None).
-        problem: a pre-built MpcMheProblem for the same params (shared build), optional.
+        problem: a pre-built MpcMheProblem of the same shape (its values need not match), optional;
+            default: :func:`shared_problem` (one build per shape and tuning in the process).
+        future_lambda_d: weight of the future accelerations (see MpcMheProblem); default: the
+            problem's when one is given, else None (the paper's single lambda_d).
     """
 
     def __init__(
@@ -186,13 +267,20 @@ class MpcMhe:
         options: SolverOptions | None = None,
         tuning: MpcMheTuning | None = None,
         problem: MpcMheProblem | None = None,
+        *,
+        future_lambda_d: float | None = None,
     ) -> None:
         self.params = params
         self.options = options or SolverOptions()
         self.tuning = tuning or (problem.tuning if problem is not None else MpcMheTuning())
-        if problem is not None and problem.params != params:
-            raise ValueError("problem was built for other parameters")
-        self.problem = problem or MpcMheProblem(params, self.tuning)
+        if future_lambda_d is None and problem is not None:
+            future_lambda_d = problem.future_lambda_d
+        _check_future_lambda_d(future_lambda_d)
+        if problem is not None and not problem.accepts(params, future_lambda_d):
+            raise ValueError("problem was built for another shape (N, L, K) or other baked values")
+        self.problem = problem or shared_problem(params, self.tuning)
+        self.future_lambda_d = future_lambda_d
+        self._theta = self.problem.coefficients(params, future_lambda_d)
         self._lock = threading.Lock()
         self._history: deque[Measurement] = deque(maxlen=params.past_horizon + 1)
         self._prev: _Solution | None = None
@@ -217,6 +305,19 @@ class MpcMhe:
             self._rng = np.random.default_rng(self.options.seed)
             self.last_solver_result = None
             self.last_solution = None
+
+    def reparameterise(self, params: TrackingParams, future_lambda_d: float | None = None) -> None:
+        """Fly on with other values of the same shape (altitudes, airspeeds, weights, bounds, ...): no
+        build, and the measurement window and the warm start are kept (the next step's starts are
+        pulled inside the new bounds). ``future_lambda_d`` as in the constructor (None: the paper's)."""
+        _check_future_lambda_d(future_lambda_d)
+        if not self.problem.accepts(params, future_lambda_d):
+            raise ValueError("reparameterise keeps the shape (N, L, K) (and a baked problem's values)")
+        theta = self.problem.coefficients(params, future_lambda_d)
+        with self._lock:
+            self.params = params
+            self.future_lambda_d = future_lambda_d
+            self._theta = theta
 
     def step(self, measurement: Measurement) -> PlanResult:
         """Consume y_k and u_{k-1}; return u_k and the estimates (never raises on a valid Measurement)."""
@@ -268,7 +369,7 @@ class MpcMhe:
             ys[i, 4 * n:] = m.target_position_m - origin
         # u_{k-L..k-1} is the input applied over [l, l+1], reported with measurement l + 1
         u_past = np.array([m.applied_roll_input_rad for m in hist[1:]])
-        p = np.concatenate([u_past.reshape(-1), ys.reshape(-1)])
+        p = np.concatenate([u_past.reshape(-1), ys.reshape(-1), self._theta])
         return p, origin, offsets, ys
 
     # ------------------------------------------------------------------------------------ starts

@@ -260,14 +260,18 @@ def test_future_lambda_d_changes_only_the_future_acceleration_weight() -> None:
     for _ in range(3):
         u = rng.normal(size=base.n_u) * 0.3
         z = rng.normal(size=base.n_z)
-        p = rng.normal(size=base.n_p)
+        data = rng.normal(size=base.n_data)
+        # each problem's default values, and the same build with the other's values (runtime parameters)
+        p0, p1 = base.parameters(data), heavy.parameters(data)
+        p1_on_base = base.parameters(data, base.coefficients(params, 40.0))
         d = z[params.state_dim: params.state_dim + base.n_d].reshape(-1, 2)
         expected = -(40.0 - params.lambda_d) * float(np.sum(d[big_l:] ** 2))
-        _, j0 = base.trajectory(u, z, p)
-        _, j1 = heavy.trajectory(u, z, p)
+        _, j0 = base.trajectory(u, z, p0)
+        _, j1 = heavy.trajectory(u, z, p1)
         assert j1 - j0 == pytest.approx(expected, rel=1e-9, abs=1e-9)
+        assert base.trajectory(u, z, p1_on_base)[1] == j1
         scale = tun.objective_scale
-        assert heavy.solver.objective(u, z, p) - base.solver.objective(u, z, p) == pytest.approx(
+        assert heavy.solver.objective(u, z, p1) - base.solver.objective(u, z, p0) == pytest.approx(
             scale * expected, rel=1e-9, abs=1e-9)
     with pytest.raises(ValueError, match="future_lambda_d"):
         MpcMheProblem(params, tun, future_lambda_d=-1.0)
