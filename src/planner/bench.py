@@ -8,7 +8,7 @@ machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (
 
 Usage: ``planner-bench [--cases cv-0,evasive-3,...] [--steps 330] [--seeds N|a,b,..] [--json PATH]
 [--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X] [--mhe-residual-weights paper|noise]
-[--aircraft N]``.
+[--aircraft N] [--baked]``.
 ``--seeds`` runs each case once per seed (truth simulation noise, casual driver and restarts) and
 pools all steps of all seeds into one row; the closed loop is chaotic (a seed decides whether the
 trajectory visits the rare steps where no attempt converges), so one seed's conv% is a noisy figure:
@@ -20,6 +20,10 @@ differently; ``--mhe-residual-weights noise`` whitens the aircraft's residuals a
 a "comparison" entry): with 10, 30, 40, 45, 50, 55, 60 and 100 tried, 55 is the smallest with
 which >= 99 % of the steps converged in all nine cases over 6 seeds (``--seeds 3`` and
 ``--seeds 3,4,5``; 50 gave 99.1 % pooled in cv-0 but 98.3 % in one seed).
+
+``--baked`` builds the problem with its values as constants of the generated code (the build before
+runtime parameters, ``MpcMheProblem(runtime_values=False)``) to compare its cost per iteration with
+the default build, whose values are runtime parameters (one build per shape).
 
 Iteration counts do not depend on the machine's load, wall-clock times do: the load average is
 printed and stored with the figures, beside the mean process CPU time per step ("cpu", ms) and per
@@ -200,11 +204,11 @@ def run_case(name: str, steps: int, params: TrackingParams, options: SolverOptio
 
 def _run_table(params: TrackingParams, future_lambda_d: float | None, names: list[str], steps: int,
                seeds: list[int], options: SolverOptions,
-               table2: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
+               table2: dict[str, dict[str, list[float]]], baked: bool = False) -> dict[str, Any]:
     """Build the problem, run the cases (each over all ``seeds``: truth simulation and restarts),
     print one table of statistics pooled over the seeds; return the JSON summary of the run."""
     t0 = time.perf_counter()
-    problem = MpcMheProblem(params, future_lambda_d=future_lambda_d)
+    problem = MpcMheProblem(params, future_lambda_d=future_lambda_d, runtime_values=not baked)
     build_s = time.perf_counter() - t0
     load0 = os.getloadavg()
     ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
@@ -214,6 +218,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
           f"MHE residual weights "
           f"{params.mhe_residual_weights!r}, {steps} steps/case "
           f"({WARMUP_STEPS} warm-up), {seed_txt}, build {build_s:.1f} s, compiled={problem.solver.compiled}, "
+          f"values {'baked' if baked else 'runtime'}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
               f"{'1st%':>7}{'conv%':>7}" + (f"{'seeds conv%':>14}" if multi else "") +
@@ -240,7 +245,8 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     return {"n_aircraft": params.n_aircraft, "lambda_d": params.lambda_d, "lambda_d_future": ldf,
             "mhe_residual_weights": params.mhe_residual_weights, "steps": steps, "seeds": seeds,
-            "build_s": build_s, "load_average_start": list(load0), "load_average_end": list(load1),
+            "build_s": build_s, "baked": baked, "load_average_start": list(load0),
+            "load_average_end": list(load1),
             "time_budget_s": options.time_budget_s, "results": results}
 
 
@@ -281,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default=None,
                     help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
                          "simulation and restarts) and pool the statistics; prints the per-seed conv%% range")
+    ap.add_argument("--baked", action="store_true",
+                    help="values as constants of the generated code (one build per value set), not runtime "
+                         "parameters: to compare the cost of runtime parameters")
     args = ap.parse_args(argv)
     if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
         os.environ["PLANNER_BENCH_REEXEC"] = "1"
@@ -302,12 +311,12 @@ def main(argv: list[str] | None = None) -> int:
     options = SolverOptions(seed=seeds[0])
     table2, source = _table2()
     print(f"paper's Table 2 from {source}")
-    summary = _run_table(params, args.lambda_d_future, names, args.steps, seeds, options, table2)
+    summary = _run_table(params, args.lambda_d_future, names, args.steps, seeds, options, table2, args.baked)
     summary["paper_table2_source"] = source
     if args.compare_lambda_d is not None:
         print(f"\ncomparison (a deviation from Table 1): lambda_d = {args.compare_lambda_d}")
         summary["comparison"] = _run_table(replace(params, lambda_d=args.compare_lambda_d), None, names,
-                                           args.steps, seeds, options, table2)
+                                           args.steps, seeds, options, table2, args.baked)
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
     return 0
