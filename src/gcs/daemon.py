@@ -30,7 +30,7 @@ from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
-from gcs.planning import PlannerFactory, PlannerWorker, make_planner
+from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
 from gcs.safety import Authority, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
@@ -116,8 +116,13 @@ class Daemon:
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
-        #: set once the full-team planner is built (at start-up when altitudes are configured).
+        #: set once the start-up builds are done (every team size; see _prebuild).
         self.planner_ready = asyncio.Event()
+        # build keys (gcs.planning.PlannerSpec.build_key) loaded in the worker / being built, and
+        # those whose first step after a build must reset the planner (ticks went by unplanned)
+        self._built: set[tuple[object, ...]] = set()
+        self._building: set[tuple[object, ...]] = set()
+        self._reset_pending: set[tuple[object, ...]] = set()
         self.local_addresses: list[Address] = []
         self.setpoints_sent = 0
 
@@ -242,30 +247,71 @@ class Daemon:
                     loop.remove_signal_handler(sig)
 
     async def _prebuild(self) -> None:
-        """Build (compile) the planners before the first tick when their parameters are known from the
-        configuration: the full team first, then every smaller team a loss can leave (see
-        TrackerCore.prebuild_specs), so neither the first engagement nor a team change compiles on the
-        tick path. ``planner_ready`` is set when all are built (compiled C is cached on disk, so a
-        restart only loads it)."""
-        if len(self.config.planner.altitudes_m) == 0:
-            self.planner_ready.set()
-            return
+        """Build the planners at start-up, before the first tick needs them: one per team size the
+        configuration can fly (TrackerCore.prebuild_specs; altitudes, airspeeds and weights are
+        runtime values of a build, so these cover every team and every value telemetry gives). Each
+        is compiled off the worker (PlannerWorker.build; cached on disk, so a restart only loads it)
+        and then loaded into it. ``planner_ready`` is set when all are done. Ticks never wait for
+        this: a tick whose planner is not loaded yet is not planned (see _tracker)."""
         t0 = time.monotonic()
         specs = self.core.prebuild_specs()
         for spec in specs:
-            try:
-                await self.worker.prepare(spec)
-            except PlannerWorkerError as exc:
-                self._event(Event("error", "planner build failed", {"error": str(exc)}))
+            self._building.add(spec.build_key)
+        for spec in specs:
+            await self._build(spec, "start-up")
+        if not self._building:
+            self.worker.close_builder()  # (a build needed later starts a new one)
         self._event(
-            Event(
-                "info",
-                "planners built",
-                {"teams": len(specs), "build_s": time.monotonic() - t0},
-            )
+            Event("info", "planners built", {"teams": len(specs), "build_s": time.monotonic() - t0})
         )
         self.planner_ready.set()
 
+    async def _build(self, spec: PlannerSpec, why: str) -> None:
+        """Build ``spec``'s planner off the worker, then load it into the worker (an event each)."""
+        key = spec.build_key
+        self._building.add(key)
+        t0 = time.monotonic()
+        try:
+            await self.worker.build(spec)
+            t1 = time.monotonic()
+            await self.worker.prepare(spec)
+            self._event(
+                Event(
+                    "info",
+                    "planner built",
+                    {
+                        "n_aircraft": spec.params.n_aircraft,
+                        "why": why,
+                        "build_s": t1 - t0,
+                        "load_s": time.monotonic() - t1,
+                    },
+                )
+            )
+        except PlannerWorkerError as exc:
+            # the steps go to the worker anyway: they fail there (FAILED results, failure counter)
+            self._event(Event("error", "planner build failed", {"error": str(exc)}))
+        finally:
+            self._building.discard(key)
+            self._built.add(key)
+
+    def _planner_loaded(self, spec: PlannerSpec) -> bool:
+        """True if the worker has ``spec``'s build; otherwise start it off the tick path (once, with
+        an event) and return False: the tick is not planned and the planner resets when it is loaded."""
+        key = spec.build_key
+        if key in self._built:
+            return True
+        self._reset_pending.add(key)
+        if key not in self._building:
+            self._building.add(key)
+            self._event(
+                Event(
+                    "warning",
+                    "planner not built for this team size: building off the tick path, ticks go on unplanned",
+                    {"n_aircraft": spec.params.n_aircraft},
+                )
+            )
+            self._spawn(self._build(spec, "tick"), f"planner-build-{spec.params.n_aircraft}")
+        return False
     async def _stop_watch(self) -> None:
         await self._stop.wait()
         # setpoints stop first: nothing is sent after this point except by the closing code
@@ -544,16 +590,24 @@ class Daemon:
             if any(ev.what == "disengaged" for ev in tick.events):
                 self._release_all()
             result: PlanResult | None = None
+            unbuilt = False
             if tick.measurement is not None and tick.spec is not None:
-                try:
-                    if tick.reset:
-                        await self.worker.reset(tick.spec)
-                    result = await self.worker.step(tick.spec, tick.measurement)
-                except PlannerWorkerError as exc:
-                    self._event(Event("error", "planner worker error", {"error": str(exc)}))
-                    result = PlanResult(PlanStatus.FAILED, None)
+                if not self._planner_loaded(tick.spec):
+                    unbuilt = True  # never await a build: this tick goes on unplanned
+                else:
+                    try:
+                        key = tick.spec.build_key
+                        if tick.reset or key in self._reset_pending:
+                            self._reset_pending.discard(key)
+                            await self.worker.reset(tick.spec)
+                        result = await self.worker.step(tick.spec, tick.measurement)
+                    except PlannerWorkerError as exc:
+                        self._event(Event("error", "planner worker error", {"error": str(exc)}))
+                        result = PlanResult(PlanStatus.FAILED, None)
             actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
             actions.record["tick_trigger"] = trigger
+            if unbuilt:
+                actions.record["status"] = "planner_building"
             self._execute(actions, t_ms, trigger_wall)
 
     def _execute(self, actions: TickActions, t_ms: int, trigger_wall: float) -> None:

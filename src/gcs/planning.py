@@ -2,9 +2,13 @@
 event loop, in a thread or a separate process, so telemetry and setpoint streaming never wait on a
 solve.
 
-Planners are built per :class:`PlannerSpec` (kind + TrackingParams + SolverOptions) and cached in the
-worker; a spec for N-1 aircraft (after a loss) builds a second planner. All calls on one worker are
-serialised (one executor thread / one process).
+Planners are built per shape (:attr:`PlannerSpec.build_key`: kind, number of aircraft, horizons,
+options) and cached in the worker; a spec for N-1 aircraft (after a loss) builds a second planner. The
+per-flight numbers (altitudes, airspeeds, weights, bounds) are runtime values of the compiled planner:
+a spec that differs only in them re-parameterises the cached planner (``reparameterise``, keeping its
+window) instead of building one. All calls on one worker are serialised (one executor thread / one
+process); :meth:`PlannerWorker.build` compiles off the worker (a separate process or thread), so a
+compile never holds up the steps of planners already built.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import asyncio
 import concurrent.futures
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -30,6 +35,13 @@ class PlannerSpec:
     kind: str
     params: TrackingParams
     options: SolverOptions
+
+    @property
+    def build_key(self) -> tuple[object, ...]:
+        """What a build depends on: specs with the same key share one planner (and one compiled
+        problem), whatever their per-flight values."""
+        p = self.params
+        return (self.kind, p.n_aircraft, p.past_horizon, p.future_horizon, self.options)
 
 
 PlannerFactory = Callable[[PlannerSpec], Planner]
@@ -52,16 +64,37 @@ def make_planner(spec: PlannerSpec) -> Planner:
 
 # -- worker-side state (one per thread worker instance or per process) ------------------------------
 class _Cache:
+    """One planner per build key; a spec with other values re-parameterises it (planners with a
+    ``reparameterise(params)`` method, e.g. MpcMhe) or replaces it (others, which are cheap to build)."""
+
     def __init__(self, factory: PlannerFactory) -> None:
         self.factory = factory
-        self.planners: dict[PlannerSpec, Planner] = {}
+        self.planners: dict[tuple[object, ...], tuple[PlannerSpec, Planner]] = {}
+        # (a thread worker's builder thread fills the cache too: PlannerWorker.build)
+        self._lock = threading.Lock()
 
     def get(self, spec: PlannerSpec) -> Planner:
-        planner = self.planners.get(spec)
-        if planner is None:
-            planner = self.factory(spec)
-            self.planners[spec] = planner
+        key = spec.build_key
+        with self._lock:
+            entry = self.planners.get(key)
+        if entry is not None and entry[0] == spec:
+            return entry[1]
+        if entry is not None:
+            reparameterise = getattr(entry[1], "reparameterise", None)
+            if callable(reparameterise):
+                reparameterise(spec.params)
+                with self._lock:
+                    self.planners[key] = (spec, entry[1])
+                return entry[1]
+        planner = self.factory(spec)
+        with self._lock:
+            self.planners[key] = (spec, planner)
         return planner
+
+
+def _build_only(factory: PlannerFactory, spec: PlannerSpec) -> None:
+    """Build a planner and drop it (a builder process): its compiled code stays in the disk cache."""
+    factory(spec)
 
 
 _PROCESS_CACHE: _Cache | None = None
@@ -116,6 +149,7 @@ class PlannerWorker:
         self._factory = factory
         self._cache = _Cache(factory)
         self._executor: concurrent.futures.Executor = self._new_executor()
+        self._builder: concurrent.futures.Executor | None = None
 
     def _new_executor(self) -> concurrent.futures.Executor:
         if self.mode == "thread":
@@ -148,8 +182,42 @@ class PlannerWorker:
         except Exception as exc:
             raise PlannerWorkerError(f"planner raised {exc!r}") from exc
 
+    async def build(self, spec: PlannerSpec) -> None:
+        """Build (compile) the planner of ``spec`` off the worker: in a separate process (``process``
+        mode; the compiled code lands in the disk cache, and :meth:`prepare` then loads it: about
+        1 s for two aircraft, once per shape) or thread (``thread`` mode; straight into the worker's
+        cache), so the worker keeps stepping the planners it has meanwhile."""
+        loop = asyncio.get_running_loop()
+        if self._builder is None:
+            if self.mode == "thread":
+                self._builder = concurrent.futures.ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix="gcs-planner-build"
+                )
+            else:
+                for var, value in SINGLE_THREAD_ENV.items():
+                    os.environ.setdefault(var, value)
+                self._builder = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn")
+                )
+        try:
+            if self.mode == "thread":
+                await loop.run_in_executor(self._builder, self._cache.get, spec)
+            else:
+                await loop.run_in_executor(self._builder, _build_only, self._factory, spec)
+        except concurrent.futures.BrokenExecutor as exc:
+            self.close_builder()
+            raise PlannerWorkerError(f"planner builder died: {exc}") from exc
+        except Exception as exc:
+            raise PlannerWorkerError(f"planner build raised {exc!r}") from exc
+
+    def close_builder(self) -> None:
+        """Stop the builder (:meth:`build` starts a new one when needed)."""
+        if self._builder is not None:
+            self._builder.shutdown(wait=False, cancel_futures=True)
+            self._builder = None
+
     async def prepare(self, spec: PlannerSpec) -> None:
-        """Build (compile) the planner of ``spec`` if not yet cached."""
+        """Build (or load, after :meth:`build`) the planner of ``spec`` in the worker if not yet cached."""
         await self._run("prepare", spec, None)
 
     async def reset(self, spec: PlannerSpec) -> None:
@@ -160,4 +228,5 @@ class PlannerWorker:
         return result
 
     def close(self) -> None:
+        self.close_builder()
         self._executor.shutdown(wait=False, cancel_futures=True)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import enum
-import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -380,8 +379,8 @@ class TrackerCore:
     def _altitude_estimate(self, sysid: int) -> float:
         """The planner altitude h_j of an aircraft when none is configured: the mean height above the
         ground plane over the last ticks (one GPS sample is off by metres), rounded to 1 m and kept
-        until the mean moves by more than 3 m, so restarts reuse the same compiled planner (the
-        altitudes are constants of the compiled problem)."""
+        until the mean moves by more than 3 m (the planner is re-parameterised when it moves: a
+        runtime value of the compiled problem, no build)."""
         samples = self._height_samples.get(sysid)
         if not samples:
             return self.altitudes_m.get(sysid, 40.0)
@@ -396,18 +395,17 @@ class TrackerCore:
         heights = {s: 40.0 + 5.0 * j for j, s in enumerate(self.sysids)}
         return PlannerSpec(self.config.planner.kind, self._params_for(self.sysids, heights), self.options)
 
-    def prebuild_specs(self, max_teams: int = 16) -> list[PlannerSpec]:
-        """The specs worth building at start-up: the full team, then the teams left after losing
-        aircraft (largest first), at most ``max_teams`` in all. Only meaningful when the altitudes are
-        configured (otherwise they come from telemetry at the first tick)."""
+    def prebuild_specs(self) -> list[PlannerSpec]:
+        """The specs to build at start-up so that no build is ever needed on the tick path: one per
+        team size the configuration can fly (the full team, then each size a loss can leave, largest
+        first). The per-flight values (altitudes, airspeeds, weights) are runtime values of a build
+        (gcs.planning.PlannerSpec.build_key), so one spec per size covers every team of that size
+        and every value that telemetry later gives."""
         specs = [self.full_team_spec()]
         heights = {s: 40.0 + 5.0 * j for j, s in enumerate(self.sysids)}
         for size in range(len(self.sysids) - 1, 0, -1):
-            for team in itertools.combinations(self.sysids, size):
-                if len(specs) >= max_teams:
-                    return specs
-                params = self._params_for(team, heights)
-                specs.append(PlannerSpec(self.config.planner.kind, params, self.options))
+            team = self.sysids[:size]
+            specs.append(PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options))
         return specs
 
     def prepare_tick(
@@ -530,6 +528,26 @@ class TrackerCore:
             session = _Session(active, spec, k - 1)
             self.session = session
             tick.reset = True
+        else:
+            # same team, next tick: new per-flight values (altitude estimates, ...) re-parameterise
+            # the running planner (runtime values of its build: no build, its window is kept)
+            params = self._params_for(active, {s: self._altitude_estimate(s) for s in active})
+            if params != session.spec.params:
+                old = session.spec.params
+                session.spec = PlannerSpec(self.config.planner.kind, params, self.options)
+                events.append(
+                    Event(
+                        "info",
+                        "planner re-parameterised",
+                        {
+                            "sysids": list(active),
+                            "altitudes_m": list(params.altitudes_m),
+                            "previous_altitudes_m": list(old.altitudes_m),
+                            "airspeeds_mps": list(params.airspeeds_mps),
+                            "previous_airspeeds_mps": list(old.airspeeds_mps),
+                        },
+                    )
+                )
         rows = []
         applied = []
         for s in active:

@@ -93,7 +93,8 @@ def test_cost_weights_reach_the_planner_params() -> None:
     assert (default.lambda_d, default.mhe_residual_weights) == (55.0, "noise")
     # a lone aircraft (or the survivor of a pair) is planned with its own, larger lambda_d
     assert TrackerCore(GcsConfig())._params_for((2,), {2: 45.0}).lambda_d == 80.0
-    assert [s.params.lambda_d for s in TrackerCore(GcsConfig()).prebuild_specs()] == [55.0, 80.0, 80.0]
+    # one start-up build per team size (values are runtime parameters of a build)
+    assert [s.params.lambda_d for s in TrackerCore(GcsConfig()).prebuild_specs()] == [55.0, 80.0]
     c = config_from_args(
         build_parser().parse_args(["run", "--planner-lambda-d", "10", "--planner-beta1", "0.05",
                                    "--planner-mhe-residual-weights", "paper"])
