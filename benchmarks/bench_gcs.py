@@ -9,10 +9,22 @@
     time; CPU seconds of the daemon process (and, separately, of its planner worker) from
     /proc/<pid>/stat over the wall time (target < 25 % of one core).
 
+(c) start-up (``--startup``): wall time from starting ``gcs run`` (default settings: min-max planner,
+    altitudes from telemetry) to its first commanded tick, with an empty planner cache
+    (PLANNER_CACHE_DIR a new folder: everything compiles) and then with that cache warm; emulator in
+    real time started with the daemon. Also the tick numbers (vehicle time, independent of the
+    machine's speed), the builds' times from the run log, ticks dropped and ticks left unplanned
+    while a build ran.
+(d) re-parameterisation (``--reparam``): in flight (lockstep emulator, daemon in this process, min-max
+    planner), the planner's altitudes and then its airspeeds change (the configuration is swapped
+    between two ticks, as telemetry-derived values would change): every tick around the changes must
+    still be planned and commanded, no build and no planner restart, no tick dropped.
+
 Usage::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_gcs.py [--planner standoff|minmax] [--seconds 60]
-        [--cpu-seconds 30] [--worker process|thread] [--skip-latency] [--skip-cpu]
+        [--cpu-seconds 30] [--worker process|thread] [--skip-latency] [--skip-cpu] [--startup]
+        [--reparam]
 
 The machine is shared: the load average and the core count are printed with the figures.
 """
@@ -21,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import os
 import signal
@@ -31,6 +44,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -234,6 +248,153 @@ def cpu(planner: str, seconds: float) -> None:
     )
 
 
+def _read_new(path: Path, offset: int) -> tuple[list[dict[str, Any]], int]:
+    """Complete JSON lines appended to ``path`` since ``offset``."""
+    if not path.exists():
+        return [], offset
+    with path.open("rb") as f:
+        f.seek(offset)
+        data = f.read()
+    end = data.rfind(b"\n") + 1
+    lines = data[:end].decode().splitlines()
+    return [json.loads(line) for line in lines if line.strip()], offset + end
+
+
+def startup_run(cache: Path, limit_s: float) -> dict[str, Any]:
+    """One ``gcs run`` (default settings) beside a real-time emulator; returns the figures."""
+    port = free_udp_port()
+    env = {**os.environ, "PLANNER_CACHE_DIR": str(cache)}
+    with tempfile.TemporaryDirectory() as tmp:
+        run_log = Path(tmp) / "run.jsonl"
+        gcs_cmd = [sys.executable, "-m", "gcs.cli", "run", "--link-listen", f"127.0.0.1:{port}",
+                   "--run-log", str(run_log), "--log-level", "WARNING"]
+        t0 = time.monotonic()
+        daemon = subprocess.Popen(gcs_cmd, env=env)
+        emu = subprocess.Popen(emulator_command(port, 2, limit_s + 30.0, False, None), env=env)
+        first_cmd_s: float | None = None
+        offset = 0
+        records: list[dict[str, Any]] = []
+        try:
+            while time.monotonic() - t0 < limit_s:
+                time.sleep(0.1)
+                new, offset = _read_new(run_log, offset)
+                records += new
+                commanded = [r for r in records if r["kind"] == "tick" and r["commanded_sysids"] == [1, 2]]
+                if commanded and first_cmd_s is None:
+                    first_cmd_s = time.monotonic() - t0
+                if len(commanded) >= 5:
+                    break
+        finally:
+            emu.send_signal(signal.SIGINT)
+            emu.wait(20)
+            daemon.send_signal(signal.SIGINT)
+            daemon.wait(30)
+        records = [json.loads(line) for line in run_log.read_text().splitlines() if line.strip()]
+    ticks = [r for r in records if r["kind"] == "tick"]
+    events = [r for r in records if r["kind"] == "event"]
+    stopped = next((e for e in events if e.get("what") == "daemon stopped"), None)
+    first_k = ticks[0]["k"] if ticks else None
+    first_cmd_k = next((t["k"] for t in ticks if t["commanded_sysids"] == [1, 2]), None)
+    return {
+        "first_commanded_s": first_cmd_s,
+        "first_tick": first_k,
+        "first_commanded_tick": first_cmd_k,
+        "builds": [(e.get("n_aircraft"), e.get("why"), e.get("build_s"), e.get("load_s"))
+                   for e in events if e.get("what") == "planner built"],
+        "built_all_s": next((e.get("build_s") for e in events if e.get("what") == "planners built"), None),
+        "unplanned_building": sum(1 for t in ticks if t["status"] == "planner_building"),
+        "ticks_dropped": None if stopped is None else stopped["stats"]["ticks_dropped"],
+        "tick_gaps": sum(1 for a, b in itertools.pairwise(ticks) if b["k"] != a["k"] + 1),
+    }
+
+
+def startup(limit_s: float) -> None:
+    with tempfile.TemporaryDirectory() as cache_dir:
+        cache = Path(cache_dir)
+        for label in ("empty cache", "warm cache"):
+            r = startup_run(cache, limit_s)
+            first = "none" if r["first_commanded_s"] is None else f"{r['first_commanded_s']:.1f} s"
+            print(f"(c) start-up, {label}: first commanded tick {first} after `gcs run` "
+                  f"(tick {r['first_commanded_tick']}, first tick {r['first_tick']}; +-0.5 s run-log flush)")
+            for n, why, b, ld in r["builds"]:
+                print(f"    planner for {n} aircraft built ({why}): build {b:.1f} s, "
+                      f"load in the worker {ld:.1f} s")
+            print(f"    all start-up builds {r['built_all_s'] or float('nan'):.1f} s; ticks unplanned while "
+                  f"building {r['unplanned_building']}, ticks dropped {r['ticks_dropped']}, "
+                  f"tick gaps {r['tick_gaps']}   [{machine()}]")
+
+
+async def reparam(worker: str, seconds: float) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        run_log = Path(tmp) / "run.jsonl"
+        port = free_udp_port()
+        config = GcsConfig().with_overrides(
+            {
+                "link": {"listen": (f"127.0.0.1:{port}",)},
+                "planner": {"kind": "minmax", "worker": worker},
+                "recorder": {"run_log": str(run_log)},
+            }
+        )
+        daemon = Daemon(config)
+        ticks = daemon.subscribe_ticks()
+        task = asyncio.create_task(daemon.run(), name="daemon")
+        async with asyncio.timeout(600):
+            await daemon.planner_ready.wait()
+        ready_events = len(daemon.events)
+        emu = await asyncio.create_subprocess_exec(*emulator_command(port, 2, seconds, True, None))
+        changes: dict[int, tuple[str, dict[str, Any]]] = {}
+        records: list[dict[str, Any]] = []
+        try:
+            while emu.returncode is None or not ticks.empty():
+                try:
+                    async with asyncio.timeout(1.0):
+                        rec = await ticks.get()
+                except TimeoutError:
+                    if emu.returncode is not None:
+                        break
+                    continue
+                records.append(rec)
+                commanded = [r for r in records if r["commanded_sysids"] == [1, 2]]
+                # 10 commanded ticks after engagement: the altitudes change; 10 later the airspeeds
+                if len(commanded) == 10 and not changes:
+                    changes[rec["k"]] = ("altitudes 40, 45 -> 43, 48 m", {"altitudes_m": (43.0, 48.0)})
+                elif len(commanded) == 20 and len(changes) == 1:
+                    changes[rec["k"]] = ("airspeeds 15 -> 16.5 m/s", {"altitudes_m": (43.0, 48.0),
+                                                                       "airspeeds_mps": (16.5,)})
+                else:
+                    continue
+                daemon.core.config = config.with_overrides({"planner": changes[rec["k"]][1]})
+        finally:
+            if emu.returncode is None:
+                emu.kill()
+            await emu.wait()
+            daemon.request_stop()
+            async with asyncio.timeout(30):
+                await task
+    whats = [e["what"] for e in daemon.events[ready_events:]]
+    print(f"(d) re-parameterisation in flight, worker={worker}: {len(records)} ticks, "
+          f"ticks dropped {daemon.ticks_dropped}")
+    lat = [1e3 * r["latency_s"] for r in records if r["latency_s"] is not None]
+    med = statistics.median(lat) if lat else float("nan")
+    for k, (what, _) in changes.items():
+        around = [r for r in records if k - 2 <= r["k"] <= k + 3]
+        cells = ", ".join(
+            f"k{r['k']}:{'cmd' if r['commanded_sysids'] == [1, 2] else '-'}/{r['status']}/"
+            + ("-" if r["latency_s"] is None else f"{1e3 * r['latency_s']:.0f}ms")
+            for r in around
+        )
+        print(f"    after tick {k}: {what}: {cells}")
+    print(f"    latency median {med:.1f} ms; events after start-up: re-parameterised "
+          f"{whats.count('planner re-parameterised')}, planner built {whats.count('planner built')}, "
+          f"planner restarted {whats.count('planner restarted')}")
+    gaps = [(a["k"], b["k"]) for a, b in itertools.pairwise(records) if b["k"] != a["k"] + 1]
+    first = next(i for i, r in enumerate(records) if r["commanded_sysids"] == [1, 2])
+    uncommanded = sum(1 for r in records[first:] if r["commanded_sysids"] != [1, 2])
+    restarts = [e.get("t_s") for e in daemon.events[ready_events:] if e["what"] == "planner restarted"]
+    print(f"    first tick k{records[0]['k']}, first commanded k{records[first]['k']}; tick gaps {gaps}; "
+          f"restarts at t = {restarts} s; ticks not commanded after the first commanded one: {uncommanded}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--planner", default="standoff", choices=["standoff", "minmax"])
@@ -242,8 +403,15 @@ def main() -> None:
     ap.add_argument("--cpu-seconds", type=float, default=30.0, help="wall seconds of the CPU measurement")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-cpu", action="store_true")
+    ap.add_argument("--startup", action="store_true", help="(c): start-up time, empty and warm planner cache")
+    ap.add_argument("--startup-limit-s", type=float, default=240.0, help="wall limit of each start-up run")
+    ap.add_argument("--reparam", action="store_true", help="(d): altitude and airspeed changes in flight")
     args = ap.parse_args()
     print(f"machine: {machine()}")
+    if args.startup:
+        startup(args.startup_limit_s)
+    if args.reparam:
+        asyncio.run(reparam(args.worker, args.seconds))
     if not args.skip_latency:
         asyncio.run(latency(args.planner, args.worker, args.seconds))
     if not args.skip_cpu:
