@@ -299,7 +299,7 @@ def startup_run(cache: Path, limit_s: float) -> dict[str, Any]:
         "first_commanded_s": first_cmd_s,
         "first_tick": first_k,
         "first_commanded_tick": first_cmd_k,
-        "builds": [(e.get("n_aircraft"), e.get("why"), e.get("build_s"), e.get("load_s"))
+        "builds": [(e.get("n_aircraft"), e.get("why"), e.get("in_worker"), e.get("build_s"), e.get("load_s"))
                    for e in events if e.get("what") == "planner built"],
         "built_all_s": next((e.get("build_s") for e in events if e.get("what") == "planners built"), None),
         "unplanned_building": sum(1 for t in ticks if t["status"] == "planner_building"),
@@ -316,9 +316,10 @@ def startup(limit_s: float) -> None:
             first = "none" if r["first_commanded_s"] is None else f"{r['first_commanded_s']:.1f} s"
             print(f"(c) start-up, {label}: first commanded tick {first} after `gcs run` "
                   f"(tick {r['first_commanded_tick']}, first tick {r['first_tick']}; +-0.5 s run-log flush)")
-            for n, why, b, ld in r["builds"]:
-                print(f"    planner for {n} aircraft built ({why}): build {b:.1f} s, "
-                      f"load in the worker {ld:.1f} s")
+            for n, why, in_worker, b, ld in r["builds"]:
+                where = (f"built and loaded in the worker {ld:.1f} s" if in_worker else
+                         f"built off the worker {b:.1f} s, loaded in the worker {ld:.1f} s")
+                print(f"    planner for {n} aircraft ({why}): {where}")
             print(f"    all start-up builds {r['built_all_s'] or float('nan'):.1f} s; ticks unplanned while "
                   f"building {r['unplanned_building']}, ticks dropped {r['ticks_dropped']}, "
                   f"tick gaps {r['tick_gaps']}   [{machine()}]")

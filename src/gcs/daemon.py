@@ -249,16 +249,18 @@ class Daemon:
     async def _prebuild(self) -> None:
         """Build the planners at start-up, before the first tick needs them: one per team size the
         configuration can fly (TrackerCore.prebuild_specs; altitudes, airspeeds and weights are
-        runtime values of a build, so these cover every team and every value telemetry gives). Each
-        is compiled off the worker (PlannerWorker.build; cached on disk, so a restart only loads it)
-        and then loaded into it. ``planner_ready`` is set when all are done. Ticks never wait for
-        this: a tick whose planner is not loaded yet is not planned (see _tracker)."""
+        runtime values of a build, so these cover every team and every value telemetry gives). The
+        full team's is built in the worker itself (nothing can be flying before it exists), the
+        others off the worker (PlannerWorker.build) and then loaded into it, so the worker keeps
+        stepping the full team meanwhile; compiled code is cached on disk, so a restart only loads
+        it. ``planner_ready`` is set when all are done. Ticks never wait for this: a tick whose
+        planner is not loaded yet is not planned (see _tracker)."""
         t0 = time.monotonic()
         specs = self.core.prebuild_specs()
         for spec in specs:
             self._building.add(spec.build_key)
-        for spec in specs:
-            await self._build(spec, "start-up")
+        for i, spec in enumerate(specs):
+            await self._build(spec, "start-up", off_worker=i > 0)
         if not self._building:
             self.worker.close_builder()  # (a build needed later starts a new one)
         self._event(
@@ -266,13 +268,15 @@ class Daemon:
         )
         self.planner_ready.set()
 
-    async def _build(self, spec: PlannerSpec, why: str) -> None:
-        """Build ``spec``'s planner off the worker, then load it into the worker (an event each)."""
+    async def _build(self, spec: PlannerSpec, why: str, off_worker: bool = True) -> None:
+        """Build ``spec``'s planner off the worker (or in it: ``off_worker`` False), then load it into
+        the worker; an event."""
         key = spec.build_key
         self._building.add(key)
         t0 = time.monotonic()
         try:
-            await self.worker.build(spec)
+            if off_worker:
+                await self.worker.build(spec)
             t1 = time.monotonic()
             await self.worker.prepare(spec)
             self._event(
@@ -282,6 +286,7 @@ class Daemon:
                     {
                         "n_aircraft": spec.params.n_aircraft,
                         "why": why,
+                        "in_worker": not off_worker,
                         "build_s": t1 - t0,
                         "load_s": time.monotonic() - t1,
                     },
