@@ -389,7 +389,10 @@ async def reparam(worker: str, seconds: float) -> None:
           f"{whats.count('planner re-parameterised')}, planner built {whats.count('planner built')}, "
           f"planner restarted {whats.count('planner restarted')}")
     gaps = [(a["k"], b["k"]) for a, b in itertools.pairwise(records) if b["k"] != a["k"] + 1]
-    first = next(i for i, r in enumerate(records) if r["commanded_sysids"] == [1, 2])
+    first = next((i for i, r in enumerate(records) if r["commanded_sysids"] == [1, 2]), None)
+    if first is None:
+        print(f"    never commanded; events: {whats}")
+        return
     uncommanded = sum(1 for r in records[first:] if r["commanded_sysids"] != [1, 2])
     restarts = [e.get("t_s") for e in daemon.events[ready_events:] if e["what"] == "planner restarted"]
     print(f"    first tick k{records[0]['k']}, first commanded k{records[first]['k']}; tick gaps {gaps}; "
