@@ -49,11 +49,6 @@ about one iteration after it.
 Build once, solve many: :class:`MinMaxProblem` takes CasADi SX expressions, builds one CasADi Function
 returning (f, grad f, F, J, hess L) and one returning F, optionally compiles them to C with the system
 compiler (cached on disk by a hash of the generated source) and then solves from numpy warm starts.
-Both functions are built with CasADi's common-subexpression elimination ("cse"): identical nodes are
-merged, which changes no value (the MPC/MHE's closed-loop iterates are bit for bit the same) and
-removes most of the work that runtime parameters add where constants were folded before (the
-MPC/MHE's kkt function for two aircraft: 94 321 SX instructions with constants and no CSE, 106 893
-with runtime parameters, 91 328 with runtime parameters and CSE).
 The solver's scalar loops (step-length ratios, curved-constraint roots, strict feasibility, the
 diagonal part of the condensed matrix) run as small C kernels built the same way (numpy twins with
 identical results when there is no compiler), on persistent buffers passed by cached address.
@@ -855,10 +850,8 @@ class MinMaxProblem:
                 [objective, grad_f, big_f, ca.densify(jac), ca.densify(hess_l)],
                 ["v", "lam", "p"],
                 ["f", "g", "F", "J", "H"],
-                {"cse": True},
             )
-            cons = ca.Function(f"{name}_cons", [v, p], [big_f, objective], ["v", "p"], ["F", "f"],
-                               {"cse": True})
+            cons = ca.Function(f"{name}_cons", [v, p], [big_f, objective], ["v", "p"], ["F", "f"])
         except SolverBuildError:
             raise
         except Exception as exc:  # casadi raises RuntimeError/TypeError with its own messages

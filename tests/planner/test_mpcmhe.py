@@ -201,7 +201,7 @@ def _assert_tracked_with_wind_estimated(run: dict[str, np.ndarray], wind_toleran
 def test_closed_loop_constant_velocity_target_with_wind(problem: MpcMheProblem) -> None:
     """Table 1's weights (the paper's J_k); one seed: with the plain residual norm the wind estimate
     wanders by about 1 m/s from step to step, and its 30 s mean is off by 0.16-1.32 m/s over seeds
-    0-4 (0.72, 0.41, 0.79, 0.16, 0.43 with the values as constants of the build, 1.16, 0.82, 0.66, 1.32, 0.36
+    0-4 (0.72, 0.41, 0.79, 0.16 with the values as constants of the build, 1.16, 0.82, 0.66, 1.32, 0.36
     with them as runtime parameters: which seeds pass 0.5 m/s is decided by round-off in this
     chaotic closed loop), hence 1.5 m/s here; the daemon's weighting is held to 0.5 m/s below."""
     _assert_tracked_with_wind_estimated(_closed_loop_with_wind(problem, seed=1), wind_tolerance_mps=1.5)
