@@ -211,10 +211,18 @@ class PlannerWorker:
             raise PlannerWorkerError(f"planner build raised {exc!r}") from exc
 
     def close_builder(self) -> None:
-        """Stop the builder (:meth:`build` starts a new one when needed)."""
-        if self._builder is not None:
-            self._builder.shutdown(wait=False, cancel_futures=True)
-            self._builder = None
+        """Stop the builder (:meth:`build` starts a new one when needed). A builder process still
+        compiling is terminated (the disk cache only ever receives complete libraries), so that a
+        shutdown does not wait for its compile."""
+        builder = self._builder
+        self._builder = None
+        if builder is None:
+            return
+        processes = list(getattr(builder, "_processes", {}).values())  # ProcessPoolExecutor only
+        builder.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            if proc.is_alive():
+                proc.terminate()
 
     async def prepare(self, spec: PlannerSpec) -> None:
         """Build (or load, after :meth:`build`) the planner of ``spec`` in the worker if not yet cached."""
