@@ -365,11 +365,6 @@ async def test_stale_detections_stop_all_commanding_and_arduplane_flies_its_own_
     await flight.wait("commanding resumes", lambda: set(flight.daemon.streamer.sysids) == {1, 2}, 60.0)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="needs the daemon's reboot re-acquisition (issue 10, safety.reengage_after_reboot): on a "
-    "branch without it the restarted aircraft stays overridden",
-)
 async def test_a_killed_and_restarted_autopilot_is_reacquired(flight: Flight) -> None:
     flight.team.kill(2)
     await flight.wait("the daemon stops commanding the dead aircraft",
