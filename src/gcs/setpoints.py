@@ -49,6 +49,10 @@ class AutopilotProfile:
         loiter_mode, rtl_mode: DO_SET_MODE arguments of the fall-back modes.
         type_mask: SET_ATTITUDE_TARGET type_mask.
         needs_prestream: setpoints must stream before the mode switch (PX4 OFFBOARD).
+        handover_modes: the modes (DO_SET_MODE param2, param3) out of which the daemon takes an
+            aircraft without an operator: the autopilot's own navigation (loiter, circle, mission,
+            return) and the control mode itself. Never a take-off or landing, nor a mode in which a
+            pilot flies (MANUAL, FBWA, ...): there only an operator ``engage`` hands it over.
     """
 
     name: str
@@ -57,6 +61,7 @@ class AutopilotProfile:
     rtl_mode: tuple[int, int]
     type_mask: int
     needs_prestream: bool
+    handover_modes: tuple[tuple[int, int], ...]
 
     def mode_matches(self, custom_mode: int, mode: tuple[int, int]) -> bool:
         """Whether a HEARTBEAT's custom_mode is the DO_SET_MODE ``mode`` (param2, param3)."""
@@ -68,9 +73,22 @@ class AutopilotProfile:
     def in_control_mode(self, custom_mode: int) -> bool:
         return self.mode_matches(custom_mode, self.control_mode)
 
+    def may_take_over(self, custom_mode: int) -> bool:
+        """Whether the daemon may request its control mode, unasked, from ``custom_mode``."""
+        return any(self.mode_matches(custom_mode, mode) for mode in self.handover_modes)
 
-ARDUPILOT = AutopilotProfile("ardupilot", (15, 0), (12, 0), (11, 0), ARDUPILOT_ROLL_ONLY_TYPE_MASK, False)
-PX4 = AutopilotProfile("px4", (6, 0), (4, 3), (4, 5), PX4_ATTITUDE_THRUST_TYPE_MASK, True)
+
+#: ArduPlane: CIRCLE 1, AUTO 10, RTL 11, LOITER 12, GUIDED 15 (not TAKEOFF 13, QLAND, MANUAL, FBWA ...).
+ARDUPILOT = AutopilotProfile(
+    "ardupilot", (15, 0), (12, 0), (11, 0), ARDUPILOT_ROLL_ONLY_TYPE_MASK, False,
+    ((1, 0), (10, 0), (11, 0), (12, 0), (15, 0)),
+)
+#: PX4 (main, sub): AUTO.LOITER (4, 3), AUTO.MISSION (4, 4), AUTO.RTL (4, 5), OFFBOARD (6) (not
+#: AUTO.TAKEOFF (4, 2), AUTO.LAND (4, 6), MANUAL, POSCTL ...).
+PX4 = AutopilotProfile(
+    "px4", (6, 0), (4, 3), (4, 5), PX4_ATTITUDE_THRUST_TYPE_MASK, True,
+    ((4, 3), (4, 4), (4, 5), (6, 0)),
+)
 
 
 def profile_named(name: str) -> AutopilotProfile:

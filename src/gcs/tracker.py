@@ -214,6 +214,8 @@ class TrackerCore:
         )
         self.phase = Phase.IDLE
         self.operator_engage = False
+        #: aircraft an operator engage handed over whatever their mode (see _may_take_over).
+        self.operator_granted: set[int] = set()
         self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
         #: aircraft whose MAVLink sources conflict (gcs.authority.RouteTable): never commanded.
         self.route_conflicts: set[int] = set()
@@ -300,6 +302,7 @@ class TrackerCore:
     def operator_command(self, command: str) -> list[Event]:
         if command == "engage":
             self.operator_engage = True
+            self.operator_granted = set(self.sysids)  # whatever mode they are in (may_take_over)
             if self.phase is Phase.LATCHED:
                 self.phase = Phase.IDLE
             for s, a in self.authority.items():
@@ -367,6 +370,15 @@ class TrackerCore:
         psi = frames.unwrap_angle(psi_prev, frames.paper_heading_from_mav_yaw(vs.attitude.yaw_rad))
         phi = frames.paper_roll_from_mav(vs.attitude.roll_rad)
         return [e, n, psi, phi], u
+
+    def _may_take_over(self, sysid: int, vs: VehicleState | None) -> bool:
+        """Whether control of ``sysid`` may be requested now: out of one of the autopilot's hand-over
+        modes (its own navigation: never a take-off, a landing or a pilot's mode; see
+        AutopilotProfile.handover_modes), or whatever its mode after an operator ``engage``."""
+        if sysid in self.operator_granted:
+            return True
+        hb = None if vs is None else vs.heartbeat
+        return hb is not None and self.profile.may_take_over(hb.custom_mode)
 
     def ready(self, vs: VehicleState | None, now_s: float) -> bool:
         """Connected and flying (for engagement and planning)."""
@@ -631,7 +643,8 @@ class TrackerCore:
                 u = safe_roll_command(float(result.roll_commands_rad[j]), self.roll_limit_rad)
                 if s in self.route_conflicts:
                     continue  # its sources conflict: neither commanded nor asked for control
-                if auth is Authority.STANDBY:
+                if auth is Authority.STANDBY and self._may_take_over(s, vehicles.get(s)):
+                    self.operator_granted.discard(s)
                     self.authority[s] = Authority.REQUESTING
                     actions.mode_requests.append(s)
                 if self.authority[s] is Authority.REQUESTING and self.profile.needs_prestream:
