@@ -34,6 +34,7 @@ from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
 from gcs.safety import Authority, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
+from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
 from mavlink_io import (
@@ -88,6 +89,10 @@ class Daemon:
         self._clock_timer: asyncio.TimerHandle | None = None
         self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
+        #: received rates of the requested streams; lowered ones are re-asserted (gcs.telemetry_rates)
+        self.rates = TelemetryRateMonitor(
+            self.sysids, dict.fromkeys(STREAMED_MESSAGE_IDS, config.link.telemetry_rate_hz)
+        )
         self.worker = PlannerWorker(planner_factory, config.planner.worker)
         self._open_endpoint = open_endpoint
         self.link: MavlinkLink | None = None
@@ -155,6 +160,7 @@ class Daemon:
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
             "ticks_dropped": self.ticks_dropped,
             "setpoints_sent": self.setpoints_sent,
+            "telemetry_rates": self.rates.stats(),
             "clock": {
                 "offsets_ms": self.clocks.offsets(),
                 "sources": {s: self.clocks.source(s) for s in self.sysids},
@@ -370,6 +376,8 @@ class Daemon:
             self._event(Event("info", "aircraft connected", {"sysid": sysid}))
             if self.config.link.request_streams:
                 self._spawn(self._request_streams(sysid), f"streams-{sysid}")
+        if component == 1 and vs.time_boot_ms is not None:
+            self._watch_rates(sysid, msg.get_msgId(), vs.time_boot_ms)
         if component == CAMERA_COMPONENT:
             if vs.detection is not old.detection:
                 self._detection_arrived.set()
@@ -393,6 +401,24 @@ class Daemon:
             self._clock_events(
                 self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
             )
+
+    def _watch_rates(self, sysid: int, msg_id: int, time_boot_ms: int) -> None:
+        """Count the message on the aircraft's clock; re-assert the streams found lowered (another
+        GCS or a router's own stream requests, see gcs.telemetry_rates), with an event each."""
+        self.rates.observe(sysid, msg_id, time_boot_ms)
+        lowered = []
+        for verdict in self.rates.judge(sysid):
+            self._event(Event(*verdict.describe()))
+            if verdict.verdict is Verdict.REASSERT:
+                lowered.append(verdict.msg_id)
+        if lowered:
+            self._spawn(self._reassert_streams(sysid, lowered), f"streams-reassert-{sysid}")
+
+    async def _reassert_streams(self, sysid: int, msg_ids: list[int]) -> None:
+        interval_us = 1e6 / self.config.link.telemetry_rate_hz
+        for msg_id in msg_ids:
+            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
+                                "stream re-assertion")
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
         t = vs.time_boot_ms
@@ -455,6 +481,7 @@ class Daemon:
         interval_us = 1e6 / self.config.link.telemetry_rate_hz
         for msg_id in STREAMED_MESSAGE_IDS:
             await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), "stream")
+        self.rates.asserted(sysid, self.vehicles[sysid].time_boot_ms)  # judged from here on
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
                 break
