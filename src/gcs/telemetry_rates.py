@@ -93,6 +93,7 @@ class RateVerdict:
         requested_hz: the rate the daemon asked for [Hz].
         attempt: for REASSERT, which re-assertion of the episode this is (1-based); for GAVE_UP and
             RESTORED, how many the episode had.
+        window_s: the judged window [s of aircraft time].
     """
 
     sysid: int
@@ -102,6 +103,7 @@ class RateVerdict:
     received_hz: float
     requested_hz: float
     attempt: int
+    window_s: float
 
     def describe(self) -> tuple[str, str, dict[str, Any]]:
         """(level, what, details) of the event that reports this verdict."""
@@ -111,6 +113,7 @@ class RateVerdict:
             "received_hz": round(self.received_hz, 2),
             "requested_hz": self.requested_hz,
             "attempt": self.attempt,
+            "window_s": self.window_s,
         }
         if self.verdict is Verdict.REASSERT:
             what = "telemetry rate below the requested one: SET_MESSAGE_INTERVAL re-asserted"
@@ -296,7 +299,11 @@ class TelemetryRateMonitor:
             if verdict is Verdict.REASSERT:
                 st.asserted_ms = now
                 attempts = st.attempts
-            out.append(RateVerdict(sysid, m, _message_name(m), verdict, received, requested, attempts))
+            out.append(
+                RateVerdict(
+                    sysid, m, _message_name(m), verdict, received, requested, attempts, window_ms * 1e-3
+                )
+            )
         return out
 
     @staticmethod
