@@ -162,7 +162,16 @@ class RunTicks:
 
 @dataclass(frozen=True, slots=True)
 class RunLog:
-    """The daemon's run log: meta, ticks and events."""
+    """The daemon's run log: meta, ticks and events.
+
+    Attributes:
+        meta: the first meta record as logged (the run's origin and configured aircraft).
+        params: the TrackingParams of the first planner flown (the first meta record that has them;
+            a version-1 log's only meta record); empty if no planner was ever built.
+        planners: every meta record that describes a planner, in log order: the daemon writes one
+            before the first tick of each planner (first planner, team change, new parameters), with
+            the ``team`` planned, the first tick ``k`` and ``t_s``, and the ``reason``.
+    """
 
     meta: Mapping[str, Any]
     origin: Origin
@@ -171,6 +180,7 @@ class RunLog:
     params: Mapping[str, Any]
     ticks: RunTicks
     events: tuple[Mapping[str, Any], ...] = field(default=())
+    planners: tuple[Mapping[str, Any], ...] = field(default=())
 
 
 def _json_lines(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
@@ -229,8 +239,9 @@ def _columns(rows: Sequence[dict[str, Any]], names: Sequence[str], where: str) -
 
 
 def _read_meta(path: Path, lines: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
-    """The meta object: the first line by INTERFACES.md; a writer that logs events before it knows the
-    origin (the daemon writes meta with its first tick) is accepted too."""
+    """The (first) meta object: the first line by INTERFACES.md; a writer that logs events before it
+    knows the origin is accepted too. The daemon writes more meta records later (planner changes):
+    see :func:`read_run_log`."""
     for _, obj in lines:
         if obj.get("kind") == "meta":
             return obj
@@ -311,11 +322,18 @@ def read_run_log(path: str | Path) -> RunLog:
     n = len(sysids)
     rows: list[dict[str, Any]] = []
     events: list[Mapping[str, Any]] = []
-    for _, obj in lines[1:]:
-        if obj.get("kind") == "tick":
+    planners: list[Mapping[str, Any]] = []
+    for lineno, obj in lines:
+        kind = obj.get("kind")
+        if kind == "tick":
             rows.append(obj)
-        elif obj.get("kind") == "event":
+        elif kind == "event":
             events.append(obj)
+        elif kind == "meta":
+            if obj.get("sysids", meta["sysids"]) != meta["sysids"]:
+                raise LogFormatError(f"{path}:{lineno}: a meta record with other sysids than the first")
+            if obj.get("params") is not None:
+                planners.append(obj)
     cols: dict[str, list[Any]] = {name: [] for name in RunTicks.__dataclass_fields__}
     for lineno, r in ((i, r) for i, r in enumerate(rows)):
         try:
@@ -366,7 +384,8 @@ def read_run_log(path: str | Path) -> RunLog:
         origin=origin,
         sysids=sysids,
         planner=str(meta.get("planner", "")),
-        params=dict(meta.get("params") or {}),
+        params=dict(planners[0]["params"]) if planners else {},
         ticks=ticks,
         events=tuple(events),
+        planners=tuple(planners),
     )

@@ -30,8 +30,8 @@ from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
-from gcs.planning import PlannerFactory, PlannerWorker, make_planner
-from gcs.recorder import RunLog, TlogWriter
+from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
+from gcs.recorder import RunLog, TlogWriter, jsonable
 from gcs.safety import Authority, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
 from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
@@ -46,7 +46,7 @@ from mavlink_io import (
     dialect,
     parse_address,
 )
-from planner import PlanResult, PlanStatus, TrackingParams
+from planner import PlanResult, PlanStatus
 
 __all__ = ["Daemon", "EndpointOpener"]
 
@@ -114,6 +114,8 @@ class Daemon:
         self._evasive_started = False
         self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
+        #: (kind, team, params) of the planner the run log's latest meta record describes
+        self._meta_planner: tuple[str, tuple[int, ...], Any] | None = None
         self._early_events: list[dict[str, Any]] = []
         self.ticks_dropped = 0
         self.events: list[dict[str, Any]] = []
@@ -570,6 +572,8 @@ class Daemon:
                 self._event(ev)
             if any(ev.what == "disengaged" for ev in tick.events):
                 self._release_all()
+            if tick.spec is not None and tick.measurement is not None:
+                self._log_planner(tick.spec, tick.sysids, k, t_ms)
             result: PlanResult | None = None
             if tick.measurement is not None and tick.spec is not None:
                 try:
@@ -628,16 +632,36 @@ class Daemon:
                 self.config.engagement.target_sysid,
             )
 
-    def _write_tick(self, record: dict[str, Any]) -> None:
-        if self.run_log is not None and not self._meta_written:
+    def _write_meta(self, kind: str, params: Any, **planned: Any) -> None:
+        """A run-log meta record; the first one also releases the events held until then."""
+        if self.run_log is None:
+            return
+        origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
+        self.run_log.meta(origin, list(self.sysids), kind, params, **planned)
+        if not self._meta_written:
             self._meta_written = True
-            spec = self.core.session.spec if self.core.session is not None else None
-            params = spec.params if spec is not None else TrackingParams.for_aircraft(len(self.sysids))
-            origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
-            self.run_log.meta(origin, list(self.sysids), self.config.planner.kind, dataclasses.asdict(params))
             for early in self._early_events:
                 self.run_log.write(early)
             self._early_events.clear()
+
+    def _log_planner(self, spec: PlannerSpec, team: tuple[int, ...], k: int, t_ms: int) -> None:
+        """Describe in the run log the planner that tick k is planned with, when it is not the one the
+        log last described: the first planner, a team change, new parameters (the header is written
+        from the planner flown, never from defaults)."""
+        params = jsonable(dataclasses.asdict(spec.params))
+        key = (spec.kind, team, params)
+        if key == self._meta_planner:
+            return
+        previous, self._meta_planner = self._meta_planner, key
+        reason = "planner" if previous is None else "team change" if previous[1] != team else "parameters"
+        self._write_meta(spec.kind, params, team=list(team), k=k, t_s=t_ms * 1e-3, reason=reason)
+
+    def _write_tick(self, record: dict[str, Any]) -> None:
+        if self.run_log is not None and not self._meta_written:
+            # the first tick has no planner yet (warm-up, target not seen): its meta line says so
+            self._write_meta(
+                self.config.planner.kind, None, team=None, k=record["k"], t_s=record["t_s"], reason="start"
+            )
         if self.run_log is not None:
             self.run_log.write(record)
         self.tick_records.append(record)

@@ -20,7 +20,9 @@ import numpy as np
 
 __all__ = ["JsonLogFormatter", "RunLog", "TlogWriter", "jsonable"]
 
-RUN_LOG_VERSION = 1
+#: 2: a ``meta`` record is written again whenever the planner changes, and ``params`` is null in a
+#: first record written before any planner exists (docs/INTERFACES.md section 4).
+RUN_LOG_VERSION = 2
 
 
 class TlogWriter:
@@ -63,7 +65,8 @@ def jsonable(value: Any) -> Any:
 
 
 class RunLog:
-    """JSON Lines run log: one ``meta`` line, then ``tick`` and ``event`` lines."""
+    """JSON Lines run log: a ``meta`` line first, then ``tick`` and ``event`` lines, and a new ``meta``
+    line before the first tick of every planner change."""
 
     def __init__(self, path: str | Path) -> None:
         self._file: IO[str] = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
@@ -75,7 +78,16 @@ class RunLog:
         self._file.write(json.dumps(jsonable(record), allow_nan=False, separators=(",", ":")) + "\n")
         self.lines += 1
 
-    def meta(self, origin: dict[str, float], sysids: list[int], planner: str, params: dict[str, Any]) -> None:
+    def meta(
+        self,
+        origin: dict[str, float],
+        sysids: list[int],
+        planner: str,
+        params: dict[str, Any] | None,
+        **planned: Any,
+    ) -> None:
+        """A meta record: ``params`` are the TrackingParams of the planner flown (None: none built
+        yet); ``planned`` adds what says when and why (``team``, ``k``, ``t_s``, ``reason``)."""
         self.write(
             {
                 "kind": "meta",
@@ -84,6 +96,7 @@ class RunLog:
                 "sysids": sysids,
                 "planner": planner,
                 "params": params,
+                **planned,
             }
         )
 
