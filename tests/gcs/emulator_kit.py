@@ -7,7 +7,8 @@
   address), so the emulator never sees a second GCS.
 - :class:`Rig`: daemon (thread worker) + optional relay + an in-process emulator in lockstep with the
   kinematic airframe, so a test can read emulator truth (mode logic, endpoint and codec counters) and
-  both JSON Lines logs after the run.
+  both JSON Lines logs after the run. ``router`` puts any router process (e.g. a real MAVProxy, see
+  mavproxy_kit) between them.
 
 Every loop is bounded (datagram counts, wall-clock timeouts); only 127.0.0.1 is used.
 """
@@ -21,6 +22,7 @@ import random
 import struct
 import time
 from collections.abc import Awaitable, Callable
+from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -215,6 +217,8 @@ class RunResult:
 
 
 Scenario = Callable[["Rig"], Awaitable[None]]
+#: given the daemon's address, runs a router forwarding to it and yields the address vehicles send to
+Router = Callable[[Address], AbstractAsyncContextManager[Address]]
 
 
 @dataclass
@@ -234,6 +238,7 @@ class Rig:
     #: (warm-up loiter, nobody holds the clock) overflow the daemon's UDP receive buffer.
     real_time_factor: float | None = 12.0
     wall_limit_s: float = 60.0
+    router: Router | None = None
 
     emu: Emulator | None = None
     daemon: Daemon | None = None
@@ -275,6 +280,8 @@ class Rig:
             if self.relay:
                 self.relay_obj = await stack.enter_async_context(LossyRelay(gcs_address, self.drop))
                 gcs_address = self.relay_obj.address
+            if self.router is not None:
+                gcs_address = await stack.enter_async_context(self.router(gcs_address))
             opts: dict[str, Any] = {
                 "n_aircraft": self.n_aircraft,
                 "airframe": "kinematic",

@@ -1,0 +1,188 @@
+"""Telemetry rates held against another party's stream requests, with the real emulator in lockstep:
+
+- beside another GCS: a second GCS's REQUEST_DATA_STREAM (all streams at 4 Hz) sent straight to the
+  aircraft mid-run;
+- behind a router: a real MAVProxy (PyPI, a dev dependency) between the emulator and the daemon, which
+  sends the same request to every vehicle it detects every 15 s of wall time (its default), while the
+  daemon engages two aircraft through it.
+
+Either way the daemon notices on each aircraft's clock, re-asserts SET_MESSAGE_INTERVAL, and the
+rates it receives (its own .tlog) are back at the configured 10 Hz and stay there. Each run waits (on
+vehicle time, bounded on the wall) until every stream was lowered, restored and then held for a few
+seconds with no new lowering, so a slow host stretches the run but cannot change the verdict.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import functools
+import itertools
+from pathlib import Path
+from typing import Any
+
+import pytest
+from emulator_kit import LOOPBACK, Rig, RunResult
+from mavproxy_kit import mavproxy, mavproxy_script
+from pymavlink import mavutil
+
+from mavlink_io import MavlinkCodec, UdpTransport, dialect
+
+pytestmark = pytest.mark.slow
+
+STREAMS = ("ATTITUDE", "GLOBAL_POSITION_INT")
+REASSERTED = "telemetry rate below the requested one: SET_MESSAGE_INTERVAL re-asserted"
+RESTORED = "telemetry rate restored"
+RATE_HZ = 10.0
+PERIOD_MS = 100
+HOLD_S = 5.0
+#: the daemon finds a lowered stream within one window (2 s) and a judging period (0.25 s) of aircraft
+#: time, and judges it restored one settle (1 s) and one window after re-asserting, plus a judging
+#: period; 0.5 s of slack for telemetry arriving late through a loaded router
+FIND_MAX_S = 2.0 + 0.25 + 0.5
+RESTORE_MAX_S = 1.0 + 2.0 + 0.25 + 0.5
+
+
+def rate_events(
+    events: list[dict[str, Any]], after_s: float
+) -> dict[tuple[int, str], list[tuple[float, str]]]:
+    """(t_s, what) of the rate verdicts per (sysid, message) from ``after_s`` on."""
+    out: dict[tuple[int, str], list[tuple[float, str]]] = collections.defaultdict(list)
+    for e in events:
+        if e["what"] in (REASSERTED, RESTORED) and e["t_s"] is not None and e["t_s"] >= after_s:
+            out[(e["sysid"], e["message"])].append((e["t_s"], e["what"]))
+    return out
+
+
+def engaged_since_s(rig: Rig, sysids: tuple[int, ...]) -> float | None:
+    """t_s of the first tick that commanded every aircraft."""
+    assert rig.daemon is not None
+    return next((r["t_s"] for r in rig.daemon.tick_records if r["commanded_sysids"] == list(sysids)), None)
+
+
+async def hold_after_lowering(rig: Rig, sysids: tuple[int, ...], after_s: float | None = None) -> float:
+    """Scenario end: after ``after_s`` (None: engagement) every stream of every aircraft was lowered,
+    re-asserted, restored, then held ``HOLD_S`` s; returns ``after_s``."""
+    while True:
+        await asyncio.sleep(0.05)
+        assert rig.daemon is not None
+        since = engaged_since_s(rig, sysids) if after_s is None else after_s
+        if since is None:
+            continue
+        by_stream = rate_events(rig.daemon.events, since)
+        keys = [(s, m) for s in sysids for m in STREAMS]
+        if not all(any(w == REASSERTED for _, w in by_stream[k]) for k in keys):
+            continue
+        if not all(by_stream[k][-1][1] == RESTORED for k in keys):
+            continue
+        if rig.vehicle_time_s() - max(by_stream[k][-1][0] for k in keys) >= HOLD_S:
+            assert rig.emu is not None
+            rig.emu.request_stop()
+            return since
+
+
+def received_times_ms(tlog: Path) -> dict[tuple[int, str], list[int]]:
+    """time_boot_ms of every ATTITUDE / GLOBAL_POSITION_INT the daemon received, per aircraft."""
+    conn = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    out: dict[tuple[int, str], list[int]] = collections.defaultdict(list)
+    try:
+        for _ in range(2_000_000):
+            msg = conn.recv_match()
+            if msg is None:
+                break
+            if msg.get_type() in STREAMS and msg.get_srcComponent() == 1:
+                out[(msg.get_srcSystem(), msg.get_type())].append(int(msg.time_boot_ms))
+    finally:
+        conn.close()
+    return out
+
+
+def assert_rates_held(result: RunResult, tmp_path: Path, sysids: tuple[int, ...], since_s: float) -> None:
+    """After ``since_s`` the other party lowered every stream, the daemon found it and re-asserted
+    promptly each time, and it received the configured rate at the end (its own .tlog)."""
+    by_stream = rate_events(result.events, since_s)
+    times = received_times_ms(tmp_path / "run.tlog")
+    for s in sysids:
+        for m in STREAMS:
+            t = sorted(set(times[(s, m)]))
+            # at 10 Hz the emulator streams on its 100 ms grid (a lost message makes a 200 ms interval);
+            # a 4 Hz request makes 250 ms ones: the first such interval is the lowering
+            lowered_s = next(
+                (1e-3 * b for a, b in itertools.pairwise(t) if b >= 1000 * since_s and (b - a) % PERIOD_MS),
+                None,
+            )
+            assert lowered_s is not None, (s, m, "never lowered after", since_s)
+            history = by_stream[(s, m)]
+            found = [t_s for t_s, w in history if w == REASSERTED]
+            assert found, (s, m, history)
+            assert lowered_s - 0.05 <= found[0] <= lowered_s + FIND_MAX_S, (s, m, lowered_s, history)
+            for (t0, w0), (t1, w1) in itertools.pairwise(history):
+                if w0 == REASSERTED:
+                    assert w1 == RESTORED, (s, m, history)  # one re-assertion sufficed each time
+                    assert t1 - t0 <= RESTORE_MAX_S, (s, m, history)
+            assert history[-1][1] == RESTORED, (s, m, history)
+            # the daemon received the configured rate over the last HOLD_S s of the aircraft's time
+            held = sum(1 for x in t if t[-1] - 1000 * HOLD_S < x <= t[-1]) / HOLD_S
+            assert held >= 0.9 * RATE_HZ, (s, m, held)
+    assert sum(1 for r in result.ticks if r["commanded_sysids"] == list(sysids)) >= 10
+    assert result.daemon.link is not None
+    stats = result.daemon.link.stats
+    assert stats.unroutable_sends == 0
+    assert stats.route_changes_refused == 0
+    assert result.daemon.stats()["telemetry_rates"][sysids[0]]["ATTITUDE"]["reasserts"] >= 1
+
+
+async def second_gcs_requests_4_hz(rig: Rig, at_s: float) -> None:
+    """Another GCS (its own socket, sysid 254) asks every aircraft for all streams at 4 Hz."""
+    await rig.wait_vehicle_time(at_s)
+    assert rig.emu is not None
+    codec = MavlinkCodec(254, 190)
+    sock = await UdpTransport.open((LOOPBACK, 0))
+    try:
+        for sysid, address in enumerate(rig.emu.addresses, start=1):
+            msg = dialect.MAVLink_request_data_stream_message(sysid, 1, dialect.MAV_DATA_STREAM_ALL, 4, 1)
+            sock.send_to(codec.pack(msg), address)
+    finally:
+        sock.close()
+
+
+async def test_rates_lowered_by_a_second_gcs_are_reasserted_and_held(tmp_path: Path) -> None:
+    # a moderate real-time factor: the in-process emulator's free run (warm-up) at 12x loses packets
+    rig = Rig(tmp_path, duration_s=300.0, real_time_factor=4.0, wall_limit_s=150.0)
+    inject_s = 40.0
+
+    async def scenario(r: Rig) -> None:
+        await second_gcs_requests_4_hz(r, inject_s)
+        await hold_after_lowering(r, (1, 2), inject_s)
+
+    result = await rig.run(scenario)
+    assert_rates_held(result, tmp_path, (1, 2), inject_s)
+
+
+@pytest.mark.skipif(
+    mavproxy_script() is None,
+    reason="MAVProxy is not installed (a dev dependency: scripts/install.sh dev, or pip install MAVProxy)",
+)
+async def test_two_aircraft_engaged_through_mavproxy_with_rates_held(tmp_path: Path) -> None:
+    # MAVProxy's request comes every 15 s of WALL time: a moderate real-time factor makes it land
+    # after engagement, and the run ends as soon as the rates were held after it
+    rig = Rig(
+        tmp_path,
+        duration_s=600.0,
+        real_time_factor=4.0,
+        wall_limit_s=240.0,
+        router=functools.partial(mavproxy, workdir=tmp_path / "mavproxy"),
+    )
+    since: list[float] = []
+
+    async def scenario(r: Rig) -> None:
+        since.append(await hold_after_lowering(r, (1, 2)))
+
+    result = await rig.run(scenario)
+    assert_rates_held(result, tmp_path, (1, 2), since[0])
+    # both aircraft were heard behind MAVProxy's one address, and commanded through it
+    link = result.daemon.link
+    assert link is not None
+    assert link.routes[1].address == link.routes[2].address
+    assert result.emulator.world.slots[0].modes.mode_name == "GUIDED"
+    assert result.emulator.world.slots[1].modes.mode_name == "GUIDED"
