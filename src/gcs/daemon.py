@@ -405,20 +405,20 @@ class Daemon:
             )
 
     def _watch_rates(self, sysid: int, msg_id: int, time_boot_ms: int) -> None:
-        """Count the message on the aircraft's clock; re-assert the streams found lowered (another
-        GCS or a router's own stream requests, see gcs.telemetry_rates), with an event each."""
+        """Count the message on the aircraft's clock; when a stream is found lowered (another GCS, a
+        router's own stream requests: see gcs.telemetry_rates) re-assert them all, with an event."""
         self.rates.observe(sysid, msg_id, time_boot_ms)
-        lowered = []
+        lowered = False
         for verdict in self.rates.judge(sysid):
             self._event(Event(*verdict.describe()))
-            if verdict.verdict is Verdict.REASSERT:
-                lowered.append(verdict.msg_id)
-        if lowered:
-            self._spawn(self._reassert_streams(sysid, lowered), f"streams-reassert-{sysid}")
+            lowered = lowered or verdict.verdict is Verdict.REASSERT
+        if lowered:  # another party's request changes the streams together: re-assert every one
+            self.rates.asserted(sysid, time_boot_ms)
+            self._spawn(self._reassert_streams(sysid), f"streams-reassert-{sysid}")
 
-    async def _reassert_streams(self, sysid: int, msg_ids: list[int]) -> None:
+    async def _reassert_streams(self, sysid: int) -> None:
         interval_us = 1e6 / self.config.link.telemetry_rate_hz
-        for msg_id in msg_ids:
+        for msg_id in STREAMED_MESSAGE_IDS:
             await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
                                 "stream re-assertion")
 

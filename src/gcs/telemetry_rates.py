@@ -9,23 +9,34 @@ when to re-assert the intervals; the daemon sends the commands and logs the verd
 
 Rates are judged on the aircraft's own clock (``time_boot_ms`` of its latest telemetry), never on
 the wall: the same judgement holds in real time, in lockstep faster than real time, and across a
-world held at a tick (its clock stands still, so does the window). A stream's rate is the number of
-its messages received in the last ``window_samples / requested_hz`` seconds of aircraft time (2 s at
-10 Hz), judged only on a window that is entirely
+world held at a tick (its clock stands still, so does the window). A stream is judged on the messages
+received in the last ``window_samples / requested_hz`` seconds of aircraft time (2 s at 10 Hz), only
+on a window that is entirely
 
 - after the aircraft's latest (re)assertion plus ``settle_s`` (the command's round trip; in lockstep
   the emulator applies input at the next tick), and
 - inside one continuous stretch of telemetry (no gap above ``max_gap_s``: an outage is the link
   monitor's business, not a rate change; a clock jumping back, a reboot, starts a new stretch).
 
-With 20 samples expected a periodic stream counts 19-21 whatever the phase, so the threshold
-``low_fraction`` = 0.9 tolerates that and flags 8 Hz out of 10 (16 +- 1).
+A stream is *low* when the median interval between its messages in the window (the lower middle
+one) is longer than the requested period over ``low_fraction`` (0.9: 111 ms at 10 Hz), or when fewer
+than ``min_count_fraction`` of the expected messages arrived (a stream switched off). The median
+tells another party's lower rate (regular longer intervals: 250 ms at 4 Hz, 125 ms at 8 Hz) from
+packet loss, which leaves most intervals at the period (a lost message makes one interval of two
+periods): a radio losing 10 % of its packets draws no verdict, where a plain count (19-21 of 20
+whatever the phase) would have to choose between missing 8 Hz and re-asserting at every few lost
+packets. A lowered stream is found once most of the window is at the new rate (1.4 s after a drop to
+4 Hz), plus a judging period.
 
-A stream below the threshold starts a *low episode*: a ``reassert`` verdict (the daemon resends its
+A low stream starts a *low episode*: a ``reassert`` verdict (the daemon resends its
 SET_MESSAGE_INTERVAL), judged again one full window later (so re-assertions are rate limited by
-construction), at most ``max_reasserts`` times; then one ``gave_up`` verdict (the link loses packets,
-or the autopilot cannot stream that fast: resending cannot help) and silence until the rate recovers.
-A judgement at or above the threshold ends the episode with a ``restored`` verdict.
+construction), at most ``max_reasserts`` times; then one ``gave_up`` verdict (the autopilot refuses
+or cannot stream that fast, the other party insists, or the link loses most packets: resending does
+not help) and silence until the rate recovers. A judgement that finds it no longer low ends the
+episode with a ``restored`` verdict. The daemon re-asserts every stream of the aircraft on any
+``reassert``: another party's request (REQUEST_DATA_STREAM) changes them together, and a stream can
+be off its rate without looking low on its own (the emulator adds a GLOBAL_POSITION_INT at each
+camera detection).
 
 Rates above the requested one are not a concern here (only bandwidth).
 """
@@ -34,7 +45,9 @@ from __future__ import annotations
 
 import collections
 import enum
+import itertools
 import math
+import statistics
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,7 +65,10 @@ class RatePolicy:
     Attributes:
         window_samples: messages a stream at its requested rate delivers in one judging window; the
             window is ``window_samples / requested_hz`` seconds of aircraft time.
-        low_fraction: a stream below this fraction of its requested rate is low.
+        low_fraction: a stream whose median interval is longer than the requested period over this
+            fraction is low.
+        min_count_fraction: a stream that delivered fewer than this fraction of the expected
+            messages in the window is low (a stream switched off, or a link losing most packets).
         settle_s: after a (re)assertion, aircraft time before a window may start [s].
         max_gap_s: a gap in the aircraft's telemetry longer than this starts a new stretch [s].
         max_reasserts: re-assertions per low episode before giving up.
@@ -60,6 +76,7 @@ class RatePolicy:
 
     window_samples: int = 20
     low_fraction: float = 0.9
+    min_count_fraction: float = 0.5
     settle_s: float = 1.0
     max_gap_s: float = 3.0
     max_reasserts: int = 3
@@ -69,6 +86,8 @@ class RatePolicy:
             raise ConfigError("rate policy: window_samples must be >= 4")
         if not 0.0 < self.low_fraction < 1.0:
             raise ConfigError("rate policy: low_fraction must be in (0, 1)")
+        if not 0.0 < self.min_count_fraction < 1.0:
+            raise ConfigError("rate policy: min_count_fraction must be in (0, 1)")
         if self.settle_s < 0.0 or self.max_gap_s <= 0.0:
             raise ConfigError("rate policy: settle_s must be >= 0 and max_gap_s > 0")
         if self.max_reasserts < 0:
@@ -94,6 +113,8 @@ class RateVerdict:
         attempt: for REASSERT, which re-assertion of the episode this is (1-based); for GAVE_UP and
             RESTORED, how many the episode had.
         window_s: the judged window [s of aircraft time].
+        stream_hz: the rate the stream comes at, from the median interval in the window [Hz] (0: fewer
+            than three messages); unlike ``received_hz`` it does not count lost packets.
     """
 
     sysid: int
@@ -104,6 +125,7 @@ class RateVerdict:
     requested_hz: float
     attempt: int
     window_s: float
+    stream_hz: float = math.nan
 
     def describe(self) -> tuple[str, str, dict[str, Any]]:
         """(level, what, details) of the event that reports this verdict."""
@@ -111,6 +133,7 @@ class RateVerdict:
             "sysid": self.sysid,
             "message": self.message,
             "received_hz": round(self.received_hz, 2),
+            "stream_hz": round(self.stream_hz, 2),
             "requested_hz": self.requested_hz,
             "attempt": self.attempt,
             "window_s": self.window_s,
@@ -121,8 +144,9 @@ class RateVerdict:
         if self.verdict is Verdict.GAVE_UP:
             return (
                 "warning",
-                "telemetry rate still low after re-asserting: the link loses packets or the autopilot "
-                "cannot stream this fast; not re-asserting until it recovers",
+                "telemetry rate still low after re-asserting (the autopilot refuses or cannot stream "
+                "this fast, another party insists, or the link loses most packets): not re-asserting "
+                "until it recovers",
                 details,
             )
         return "info", "telemetry rate restored", details
@@ -288,12 +312,21 @@ class TelemetryRateMonitor:
             start = max(st.asserted_ms + settle_ms, a.stretch_start_ms)
             if now - start < window_ms:
                 continue
-            received = self._count(st, now, window_ms) / (window_ms * 1e-3)
+            in_window = sorted({t for t in st.received_ms if now - window_ms < t <= now})
+            received = len(in_window) / (window_ms * 1e-3)
             requested = self.requested_hz[m]
-            attempts = st.attempts
-            verdict = self._verdict(
-                st, received < self.policy.low_fraction * requested, self.policy.max_reasserts
+            period_ms = 1000.0 / requested
+            median_ms = (
+                statistics.median_low(b - a for a, b in itertools.pairwise(in_window))
+                if len(in_window) >= 3
+                else math.inf
             )
+            low = (
+                median_ms > period_ms / self.policy.low_fraction
+                or len(in_window) < self.policy.min_count_fraction * self.policy.window_samples
+            )
+            attempts = st.attempts
+            verdict = self._verdict(st, low, self.policy.max_reasserts)
             if verdict is None:
                 continue
             if verdict is Verdict.REASSERT:
@@ -301,7 +334,8 @@ class TelemetryRateMonitor:
                 attempts = st.attempts
             out.append(
                 RateVerdict(
-                    sysid, m, _message_name(m), verdict, received, requested, attempts, window_ms * 1e-3
+                    sysid, m, _message_name(m), verdict, received, requested, attempts, window_ms * 1e-3,
+                    1000.0 / median_ms,
                 )
             )
         return out

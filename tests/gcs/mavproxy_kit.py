@@ -21,6 +21,7 @@ import socket
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import IO
 
 from mavlink_io import Address
 
@@ -51,6 +52,15 @@ def _bound(port: int) -> bool:
     return False
 
 
+def _scratch(workdir: Path) -> Path:
+    workdir.mkdir(parents=True, exist_ok=True)
+    return workdir / "mavproxy.out"
+
+
+def _append(path: Path) -> IO[bytes]:
+    return open(path, "ab")
+
+
 @contextlib.asynccontextmanager
 async def mavproxy(out: Address, workdir: Path, *, start_timeout_s: float = 60.0) -> AsyncIterator[Address]:
     """Run MAVProxy forwarding to ``out``; yields its master (udpin) address for the vehicles.
@@ -60,12 +70,11 @@ async def mavproxy(out: Address, workdir: Path, *, start_timeout_s: float = 60.0
     script = mavproxy_script()
     if script is None:
         raise RuntimeError("mavproxy.py is not installed (pip install MAVProxy)")
-    workdir.mkdir(parents=True, exist_ok=True)
-    output = workdir / "mavproxy.out"
+    output = _scratch(workdir)
     env = {**os.environ, "HOME": str(workdir)}
     for _attempt in range(3):  # the free port may be taken between our probe and MAVProxy's bind
         port = _free_udp_port()
-        with open(output, "ab") as sink:
+        with _append(output) as sink:
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, script, f"--master=udpin:{LOOPBACK}:{port}", f"--out=udp:{out[0]}:{out[1]}",
                 "--daemon", "--non-interactive", cwd=workdir, env=env, stdin=asyncio.subprocess.DEVNULL,
@@ -74,7 +83,8 @@ async def mavproxy(out: Address, workdir: Path, *, start_timeout_s: float = 60.0
         try:
             loop = asyncio.get_running_loop()
             deadline = loop.time() + start_timeout_s
-            while proc.returncode is None and not _bound(port) and loop.time() < deadline:
+            # another process binding a port sets off no event here: poll, bounded
+            while proc.returncode is None and not _bound(port) and loop.time() < deadline:  # noqa: ASYNC110
                 await asyncio.sleep(0.1)
             if proc.returncode is None and _bound(port):
                 yield (LOOPBACK, port)

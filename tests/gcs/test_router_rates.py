@@ -36,9 +36,9 @@ RESTORED = "telemetry rate restored"
 RATE_HZ = 10.0
 PERIOD_MS = 100
 HOLD_S = 5.0
-#: the daemon finds a lowered stream within one window (2 s) and a judging period (0.25 s) of aircraft
-#: time, and judges it restored one settle (1 s) and one window after re-asserting, plus a judging
-#: period; 0.5 s of slack for telemetry arriving late through a loaded router
+#: the daemon finds a lowered stream once most of its window (2 s) is at the new rate, plus a judging
+#: period (0.25 s) of aircraft time, and judges it restored one settle (1 s) and one window after
+#: re-asserting, plus a judging period; 0.5 s of slack for telemetry late through a loaded router
 FIND_MAX_S = 2.0 + 0.25 + 0.5
 RESTORE_MAX_S = 1.0 + 2.0 + 0.25 + 0.5
 
@@ -61,8 +61,9 @@ def engaged_since_s(rig: Rig, sysids: tuple[int, ...]) -> float | None:
 
 
 async def hold_after_lowering(rig: Rig, sysids: tuple[int, ...], after_s: float | None = None) -> float:
-    """Scenario end: after ``after_s`` (None: engagement) every stream of every aircraft was lowered,
-    re-asserted, restored, then held ``HOLD_S`` s; returns ``after_s``."""
+    """Scenario end: after ``after_s`` (None: engagement) every aircraft's streams were found lowered
+    (ATTITUDE: the emulator's GLOBAL_POSITION_INT also comes at each detection, so it may not look
+    low), re-asserted, restored and then held ``HOLD_S`` s; returns ``after_s``."""
     while True:
         await asyncio.sleep(0.05)
         assert rig.daemon is not None
@@ -70,9 +71,9 @@ async def hold_after_lowering(rig: Rig, sysids: tuple[int, ...], after_s: float 
         if since is None:
             continue
         by_stream = rate_events(rig.daemon.events, since)
-        keys = [(s, m) for s in sysids for m in STREAMS]
-        if not all(any(w == REASSERTED for _, w in by_stream[k]) for k in keys):
+        if not all(any(w == REASSERTED for _, w in by_stream[(s, "ATTITUDE")]) for s in sysids):
             continue
+        keys = [k for k in by_stream if k[0] in sysids]
         if not all(by_stream[k][-1][1] == RESTORED for k in keys):
             continue
         if rig.vehicle_time_s() - max(by_stream[k][-1][0] for k in keys) >= HOLD_S:
@@ -103,27 +104,29 @@ def assert_rates_held(result: RunResult, tmp_path: Path, sysids: tuple[int, ...]
     by_stream = rate_events(result.events, since_s)
     times = received_times_ms(tmp_path / "run.tlog")
     for s in sysids:
+        lowered_s = []
         for m in STREAMS:
             t = sorted(set(times[(s, m)]))
             # at 10 Hz the emulator streams on its 100 ms grid (a lost message makes a 200 ms interval);
             # a 4 Hz request makes 250 ms ones: the first such interval is the lowering
-            lowered_s = next(
+            first = next(
                 (1e-3 * b for a, b in itertools.pairwise(t) if b >= 1000 * since_s and (b - a) % PERIOD_MS),
                 None,
             )
-            assert lowered_s is not None, (s, m, "never lowered after", since_s)
+            assert first is not None, (s, m, "never lowered after", since_s)
+            lowered_s.append(first)
             history = by_stream[(s, m)]
-            found = [t_s for t_s, w in history if w == REASSERTED]
-            assert found, (s, m, history)
-            assert lowered_s - 0.05 <= found[0] <= lowered_s + FIND_MAX_S, (s, m, lowered_s, history)
             for (t0, w0), (t1, w1) in itertools.pairwise(history):
                 if w0 == REASSERTED:
                     assert w1 == RESTORED, (s, m, history)  # one re-assertion sufficed each time
                     assert t1 - t0 <= RESTORE_MAX_S, (s, m, history)
-            assert history[-1][1] == RESTORED, (s, m, history)
+            assert not history or history[-1][1] == RESTORED, (s, m, history)
             # the daemon received the configured rate over the last HOLD_S s of the aircraft's time
             held = sum(1 for x in t if t[-1] - 1000 * HOLD_S < x <= t[-1]) / HOLD_S
             assert held >= 0.9 * RATE_HZ, (s, m, held)
+        # the daemon found the lowering promptly (on the aircraft's clock)
+        found = min(t_s for (a, _), h in by_stream.items() if a == s for t_s, w in h if w == REASSERTED)
+        assert min(lowered_s) - 0.05 <= found <= min(lowered_s) + FIND_MAX_S, (s, lowered_s, found)
     assert sum(1 for r in result.ticks if r["commanded_sysids"] == list(sysids)) >= 10
     assert result.daemon.link is not None
     stats = result.daemon.link.stats

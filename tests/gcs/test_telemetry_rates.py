@@ -6,6 +6,7 @@ does) and that the monitor's REASSERT verdicts restore, as SET_MESSAGE_INTERVAL 
 from __future__ import annotations
 
 import itertools
+import random
 from dataclasses import dataclass, field
 
 import pytest
@@ -117,7 +118,8 @@ def test_a_lowered_stream_is_reasserted_then_restored(lowered_ms: int | None) ->
     (t_low, low), (t_back, back) = ap.verdicts
     # found within one window of the change (the window still holds some 10 Hz samples before that)
     assert 10_000 < t_low <= 10_000 + 2_000 + 250
-    assert low.received_hz < 9.0  # over the window, which still holds samples from before the change
+    # the median interval of the window (half of it after the change), or too few messages (off)
+    assert low.stream_hz < 9.0 if lowered_ms else low.received_hz < 5.0
     assert low.attempt == 1
     assert low.requested_hz == 10.0
     assert low.message == "ATTITUDE"
@@ -125,6 +127,7 @@ def test_a_lowered_stream_is_reasserted_then_restored(lowered_ms: int | None) ->
     assert t_back - t_low >= 1_000 + 2_000
     assert t_back - t_low <= 1_000 + 2_000 + 250 + 100
     assert back.received_hz >= 9.0
+    assert back.stream_hz == pytest.approx(10.0)
     assert back.attempt == 1
     stats = m.stats()[1]["ATTITUDE"]
     assert stats["reasserts"] == 1
@@ -173,6 +176,22 @@ def test_a_short_loss_burst_below_the_threshold_draws_no_verdict() -> None:
     assert ap.verdicts == []
 
 
+@pytest.mark.parametrize("loss", [0.05, 0.1])
+def test_a_lossy_link_draws_no_verdict_and_a_lowered_rate_behind_it_is_still_found(loss: float) -> None:
+    """Random loss leaves most intervals at the period (the median holds); 8 Hz behind it does not."""
+    rng = random.Random(7)
+    lost = frozenset(t for t in range(0, 200_001, 50) if rng.random() < loss)
+    m = monitor()
+    ap = Autopilot(m, phase_ms={ATT: 0, GPI: 50})
+    m.asserted(1, 0)
+    ap.run_until(120_000, drop=lost)
+    assert ap.verdicts == []
+    ap.interval_ms[ATT] = 125
+    ap.run_until(140_000, drop=lost)
+    assert ap.kinds(ATT)[:2] == [Verdict.REASSERT, Verdict.RESTORED]
+    assert ap.kinds(GPI) == []
+
+
 def test_a_reboot_restarts_the_windows_and_the_clock() -> None:
     m = monitor()
     ap = Autopilot(m)
@@ -212,19 +231,20 @@ def test_aircraft_are_judged_separately_and_unknown_ones_ignored() -> None:
 
 
 def test_verdicts_describe_their_events() -> None:
-    v = RateVerdict(1, ATT, "ATTITUDE", Verdict.REASSERT, 4.0, 10.0, 1, 2.0)
+    v = RateVerdict(1, ATT, "ATTITUDE", Verdict.REASSERT, 4.0, 10.0, 1, 2.0, 4.0)
     level, what, details = v.describe()
     assert level == "warning"
     assert "re-asserted" in what
     assert details == {"sysid": 1, "message": "ATTITUDE", "received_hz": 4.0, "requested_hz": 10.0,
-                       "attempt": 1, "window_s": 2.0}
+                       "attempt": 1, "window_s": 2.0, "stream_hz": 4.0}
     assert RateVerdict(1, ATT, "ATTITUDE", Verdict.RESTORED, 10.0, 10.0, 1, 2.0).describe()[0] == "info"
     assert "giving up" not in RateVerdict(1, ATT, "ATTITUDE", Verdict.GAVE_UP, 4, 10, 3, 2.0).describe()[1]
 
 
 @pytest.mark.parametrize(
     "policy",
-    [{"window_samples": 3}, {"low_fraction": 1.0}, {"low_fraction": 0.0}, {"settle_s": -1.0},
+    [{"window_samples": 3}, {"low_fraction": 1.0}, {"low_fraction": 0.0}, {"min_count_fraction": 0.0},
+     {"settle_s": -1.0},
      {"max_gap_s": 0.0}, {"max_reasserts": -1}],
 )
 def test_bad_policies_are_refused(policy: dict[str, float]) -> None:
