@@ -19,7 +19,7 @@ against MAVProxy's own stream requests. The machine is shared: the load average 
 
 Usage::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_router.py [--seconds 120] [--rtf 4]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_router.py [--seconds 120] [--rtf 1]
         [--planner standoff|minmax] [--setups direct,mavproxy]
 """
 
@@ -153,7 +153,7 @@ async def main_async(args: argparse.Namespace) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=120.0, help="vehicle seconds per run")
-    ap.add_argument("--rtf", type=float, default=4.0, help="emulator real-time factor cap")
+    ap.add_argument("--rtf", type=float, default=1.0, help="emulator real-time factor (1: as flown)")
     ap.add_argument("--planner", default="standoff", choices=["standoff", "minmax"])
     ap.add_argument("--setups", type=lambda s: s.split(","), default=["direct", "mavproxy"])
     args = ap.parse_args()
