@@ -7,10 +7,9 @@
 # No broker or other service is needed.
 #
 #   bash scripts/demo.sh                 # defaults (6-DOF airframe, min-max planner)
-#   bash scripts/demo.sh --planner standoff --out /tmp/demo
+#   bash scripts/demo.sh --planner standoff --out demo-standoff
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
 . .venv/bin/activate
-export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 exec experiments demo "$@"

@@ -28,29 +28,23 @@ iteration ("cpu/it", ms), which compare runs on the shared machine more fairly.
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
 
-# numpy may already be imported (by planner/__init__) when this module loads: main() re-executes the
-# process once with single-threaded BLAS if the variables were not set before start-up.
-_BLAS_WAS_SINGLE = os.environ.get("OPENBLAS_NUM_THREADS") == "1"
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from planner.mpcmhe import MpcMhe, MpcMheProblem  # noqa: E402
-from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams  # noqa: E402
-from planner.types import PlanStatus  # noqa: E402
+from planner.blas import use_single_thread_blas
+from planner.mpcmhe import MpcMhe, MpcMheProblem
+from planner.paper_tables import paper_tables_json
+from planner.params import MHE_RESIDUAL_WEIGHTS, SolverOptions, TrackingParams
+from planner.types import PlanStatus
 
 __all__ = ["CASES", "main", "parse_seeds", "run_case", "run_steps", "summarize"]
 
@@ -64,24 +58,10 @@ for _w in (0, 3, 6):
     CASES[f"evasive-{_w}"] = ("evasive", (float(_w), 0.0))
     CASES[f"driver-{_w}"] = ("log", (_w * _SE[0], _w * _SE[1]))
 
-#: Table 2 of the paper (min, mean, std [ms], % converged), used when paper_tables.json is absent.
-#: Source: Quintero, Copp, Hespanha, "Robust coordination of small UAVs for vision-based target
-#: tracking using output-feedback MPC with MHE", Table 2.
-_TABLE2_EMBEDDED: dict[str, dict[str, list[float]]] = {
-    "const_vel": {"0": [30, 37, 19, 93], "3": [30, 90, 61, 94], "6": [29, 82, 56, 95]},
-    "evasive": {"0": [31, 49, 26, 97], "3": [31, 45, 26, 97], "6": [30, 45, 30, 99]},
-    "log": {"0": [30, 42, 24, 92], "3": [30, 51, 37, 91], "6": [30, 54, 29, 95]},
-}
-_TABLES_PATH = Path("/work/shared/reference/paper_tables.json")
-
-
 def _table2() -> tuple[dict[str, dict[str, list[float]]], str]:
-    try:
-        data = json.loads(_TABLES_PATH.read_text())
-        t2 = data["table2_compute"]
-        return {k: t2[k] for k in ("const_vel", "evasive", "log")}, str(_TABLES_PATH)
-    except (OSError, KeyError, ValueError):
-        return _TABLE2_EMBEDDED, "embedded copy of the paper's Table 2"
+    """Table 2 of the paper (min, mean, std [ms], % converged) per scenario and wind, and its source."""
+    t2 = paper_tables_json()["table2_compute"]
+    return {k: t2[k] for k in ("const_vel", "evasive", "log")}, "the paper's Table 2"
 
 
 def _target(scenario: str, seed: int) -> Any:
@@ -282,10 +262,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="N (seeds 0..N-1) or a comma-separated list: run every case once per seed (truth "
                          "simulation and restarts) and pool the statistics; prints the per-seed conv%% range")
     args = ap.parse_args(argv)
-    if not _BLAS_WAS_SINGLE and os.environ.get("PLANNER_BENCH_REEXEC") != "1":
-        os.environ["PLANNER_BENCH_REEXEC"] = "1"
-        os.execv(sys.executable, [sys.executable, "-m", "planner.bench",
-                                  *(argv if argv is not None else sys.argv[1:])])
+    use_single_thread_blas()
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in names if c not in CASES]
     if unknown:
