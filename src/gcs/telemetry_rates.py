@@ -191,9 +191,10 @@ class TelemetryRateMonitor:
         requested_hz: message id -> the rate requested for it [Hz].
         policy: judging rules.
 
-    Feed :meth:`observe` with every message of a watched stream from an aircraft's autopilot (and its
-    latest telemetry time), tell :meth:`asserted` when the daemon has (re)requested the streams, and
-    act on what :meth:`judge` returns. Nothing is judged before the first assertion.
+    Feed :meth:`observe` with every message from an aircraft's autopilot and its latest telemetry
+    time (unwatched messages only advance the clock), tell :meth:`asserted` when the daemon has
+    (re)requested the streams, and act on what :meth:`judge` returns. Nothing is judged before the
+    first assertion.
     """
 
     def __init__(
@@ -317,7 +318,7 @@ class TelemetryRateMonitor:
             requested = self.requested_hz[m]
             period_ms = 1000.0 / requested
             median_ms = (
-                statistics.median_low(b - a for a, b in itertools.pairwise(in_window))
+                statistics.median_low(y - x for x, y in itertools.pairwise(in_window))
                 if len(in_window) >= 3
                 else math.inf
             )

@@ -34,24 +34,33 @@ STREAMS = ("ATTITUDE", "GLOBAL_POSITION_INT")
 REASSERTED = "telemetry rate below the requested one: SET_MESSAGE_INTERVAL re-asserted"
 RESTORED = "telemetry rate restored"
 RATE_HZ = 10.0
-PERIOD_MS = 100
 HOLD_S = 5.0
 #: the daemon finds a lowered stream once most of its window (2 s) is at the new rate, plus a judging
 #: period (0.25 s) of aircraft time, and judges it restored one settle (1 s) and one window after
 #: re-asserting, plus a judging period; 0.5 s of slack for telemetry late through a loaded router
 FIND_MAX_S = 2.0 + 0.25 + 0.5
 RESTORE_MAX_S = 1.0 + 2.0 + 0.25 + 0.5
+#: the re-assertion reaches the emulator, which applies input at its next tick (lockstep)
+APPLY_MAX_S = 1.0 + 0.5
+#: at 4 Hz ATTITUDE comes every 250 ms (and at each tick); at 10 Hz on a 100 ms grid (a lost message
+#: makes 200 ms): 250 ms intervals are the signature of the other party's request
+LOWERED_INTERVAL_MS = 250
 
 
 def rate_events(
     events: list[dict[str, Any]], after_s: float
-) -> dict[tuple[int, str], list[tuple[float, str]]]:
-    """(t_s, what) of the rate verdicts per (sysid, message) from ``after_s`` on."""
-    out: dict[tuple[int, str], list[tuple[float, str]]] = collections.defaultdict(list)
+) -> dict[tuple[int, str], list[tuple[float, str, float]]]:
+    """(t_s, what, stream_hz) of the rate verdicts per (sysid, message) from ``after_s`` on."""
+    out: dict[tuple[int, str], list[tuple[float, str, float]]] = collections.defaultdict(list)
     for e in events:
         if e["what"] in (REASSERTED, RESTORED) and e["t_s"] is not None and e["t_s"] >= after_s:
-            out[(e["sysid"], e["message"])].append((e["t_s"], e["what"]))
+            out[(e["sysid"], e["message"])].append((e["t_s"], e["what"], e["stream_hz"] or 0.0))
     return out
+
+
+def at_4_hz(what: str, stream_hz: float) -> bool:
+    """A re-assertion against a stream that came at 4 Hz (the request), not one that lost packets."""
+    return what == REASSERTED and stream_hz <= 6.0
 
 
 def engaged_since_s(rig: Rig, sysids: tuple[int, ...]) -> float | None:
@@ -61,9 +70,9 @@ def engaged_since_s(rig: Rig, sysids: tuple[int, ...]) -> float | None:
 
 
 async def hold_after_lowering(rig: Rig, sysids: tuple[int, ...], after_s: float | None = None) -> float:
-    """Scenario end: after ``after_s`` (None: engagement) every aircraft's streams were found lowered
-    (ATTITUDE: the emulator's GLOBAL_POSITION_INT also comes at each detection, so it may not look
-    low), re-asserted, restored and then held ``HOLD_S`` s; returns ``after_s``."""
+    """Scenario end: after ``after_s`` (None: engagement) every aircraft's ATTITUDE was found at 4 Hz
+    and re-asserted, every stream's latest verdict is "restored", and that held ``HOLD_S`` s; returns
+    ``after_s``. (GLOBAL_POSITION_INT comes at each detection too, so at 4 Hz it may not look low.)"""
     while True:
         await asyncio.sleep(0.05)
         assert rig.daemon is not None
@@ -71,7 +80,7 @@ async def hold_after_lowering(rig: Rig, sysids: tuple[int, ...], after_s: float 
         if since is None:
             continue
         by_stream = rate_events(rig.daemon.events, since)
-        if not all(any(w == REASSERTED for _, w in by_stream[(s, "ATTITUDE")]) for s in sysids):
+        if not all(any(at_4_hz(w, hz) for _, w, hz in by_stream[(s, "ATTITUDE")]) for s in sysids):
             continue
         keys = [k for k in by_stream if k[0] in sysids]
         if not all(by_stream[k][-1][1] == RESTORED for k in keys):
@@ -95,38 +104,49 @@ def received_times_ms(tlog: Path) -> dict[tuple[int, str], list[int]]:
                 out[(msg.get_srcSystem(), msg.get_type())].append(int(msg.time_boot_ms))
     finally:
         conn.close()
+    return {k: sorted(set(v)) for k, v in out.items()}
+
+
+def lowered_stretches_s(times_ms: list[int], since_s: float) -> list[tuple[float, float]]:
+    """(first, last) instants of each cluster of 250 ms intervals after ``since_s`` (clusters more
+    than 3 s apart), from the ATTITUDE times the daemon received [s]."""
+    out: list[tuple[float, float]] = []
+    for a, b in itertools.pairwise(times_ms):
+        if b - a != LOWERED_INTERVAL_MS or a < 1000 * since_s:
+            continue
+        if out and a * 1e-3 - out[-1][1] <= 3.0:
+            out[-1] = (out[-1][0], b * 1e-3)
+        else:
+            out.append((a * 1e-3, b * 1e-3))
     return out
 
 
 def assert_rates_held(result: RunResult, tmp_path: Path, sysids: tuple[int, ...], since_s: float) -> None:
-    """After ``since_s`` the other party lowered every stream, the daemon found it and re-asserted
-    promptly each time, and it received the configured rate at the end (its own .tlog)."""
+    """After ``since_s`` the other party lowered the streams (the daemon's .tlog shows ATTITUDE at 4 Hz),
+    the daemon found each lowering and re-asserted it promptly, and it received the configured rates
+    at the end."""
     by_stream = rate_events(result.events, since_s)
     times = received_times_ms(tmp_path / "run.tlog")
     for s in sysids:
-        lowered_s = []
+        stretches = lowered_stretches_s(times[(s, "ATTITUDE")], since_s)
+        assert stretches, (s, "ATTITUDE never at 4 Hz after", since_s)
+        found = [t for t, w, hz in by_stream[(s, "ATTITUDE")] if at_4_hz(w, hz)]
+        for first, last in stretches:
+            # found while at 4 Hz, promptly; back at 10 Hz once the emulator applied the re-assertion
+            assert any(first <= t <= last + 0.3 for t in found), (s, first, last, found)
+            assert min(t for t in found if t >= first) - first <= FIND_MAX_S, (s, first, found)
+            assert last - first <= FIND_MAX_S + APPLY_MAX_S, (s, stretches)
         for m in STREAMS:
-            t = sorted(set(times[(s, m)]))
-            # at 10 Hz the emulator streams on its 100 ms grid (a lost message makes a 200 ms interval);
-            # a 4 Hz request makes 250 ms ones: the first such interval is the lowering
-            first = next(
-                (1e-3 * b for a, b in itertools.pairwise(t) if b >= 1000 * since_s and (b - a) % PERIOD_MS),
-                None,
-            )
-            assert first is not None, (s, m, "never lowered after", since_s)
-            lowered_s.append(first)
             history = by_stream[(s, m)]
-            for (t0, w0), (t1, w1) in itertools.pairwise(history):
-                if w0 == REASSERTED:
-                    assert w1 == RESTORED, (s, m, history)  # one re-assertion sufficed each time
+            for (t0, w0, hz0), (t1, w1, _) in itertools.pairwise(history):
+                if at_4_hz(w0, hz0):  # one re-assertion undid the request
+                    assert w1 == RESTORED, (s, m, history)
                     assert t1 - t0 <= RESTORE_MAX_S, (s, m, history)
             assert not history or history[-1][1] == RESTORED, (s, m, history)
             # the daemon received the configured rate over the last HOLD_S s of the aircraft's time
+            t = times[(s, m)]
             held = sum(1 for x in t if t[-1] - 1000 * HOLD_S < x <= t[-1]) / HOLD_S
             assert held >= 0.9 * RATE_HZ, (s, m, held)
-        # the daemon found the lowering promptly (on the aircraft's clock)
-        found = min(t_s for (a, _), h in by_stream.items() if a == s for t_s, w in h if w == REASSERTED)
-        assert min(lowered_s) - 0.05 <= found <= min(lowered_s) + FIND_MAX_S, (s, lowered_s, found)
     assert sum(1 for r in result.ticks if r["commanded_sysids"] == list(sysids)) >= 10
     assert result.daemon.link is not None
     stats = result.daemon.link.stats
