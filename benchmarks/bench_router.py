@@ -10,6 +10,12 @@ the commanded ticks:
   setpoint sent, inside the daemon (it includes the wait for the tick's detections, which come
   through the router after the telemetry);
 - solve time: the run log's ``solve_time_s``;
+- detection lag: from the arrival of a tick's last telemetry (both ATTITUDE and
+  GLOBAL_POSITION_INT of the tick's instant, every aircraft) to the arrival of its last detection
+  (each camera's CAMERA_TRACKING_GEO_STATUS after that instant's GLOBAL_POSITION_INT), from the
+  daemon's .tlog: the part of the tick latency that the daemon spends waiting for packets still in
+  the router;
+- the daemon's own: tick latency minus detection lag (what the daemon adds, router or not);
 - round trip: wall time the emulator holds each engaged tick until its setpoints arrive (telemetry
   out, through the router, daemon, planner, setpoint back through the router): the router's whole
   cost, both ways.
@@ -67,6 +73,39 @@ def summary(name: str, values_ms: list[float]) -> str:
     )
 
 
+def detection_lags_s(tlog: Path, period_ms: int = 1000) -> dict[float, float]:
+    """Tick instant [s] -> arrival of its last detection minus arrival of its last telemetry [s]."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    telemetry: dict[int, dict[int, float]] = {}  # instant -> sysid -> last arrival of ATT/GPI
+    detection: dict[int, dict[int, float]] = {}  # instant -> sysid -> its detection's arrival
+    last_position: dict[int, int] = {}  # sysid -> time_boot_ms of its latest GLOBAL_POSITION_INT
+    try:
+        for _ in range(5_000_000):
+            msg = conn.recv_match()
+            if msg is None:
+                break
+            kind, sysid, arrived = msg.get_type(), msg.get_srcSystem(), float(msg._timestamp)
+            if kind in ("ATTITUDE", "GLOBAL_POSITION_INT") and msg.get_srcComponent() == 1:
+                t = int(msg.time_boot_ms)
+                if kind == "GLOBAL_POSITION_INT":
+                    last_position[sysid] = t
+                if t % period_ms == 0:
+                    telemetry.setdefault(t, {})[sysid] = arrived
+            elif kind == "CAMERA_TRACKING_GEO_STATUS" and sysid in last_position:
+                t = last_position[sysid]
+                if t % period_ms == 0:
+                    detection.setdefault(t, {}).setdefault(sysid, arrived)
+    finally:
+        conn.close()
+    return {
+        t * 1e-3: max(0.0, max(detection[t].values()) - max(arrivals.values()))
+        for t, arrivals in telemetry.items()
+        if t in detection and len(arrivals) >= 2
+    }
+
+
 def timed_holds(holds: list[float]) -> Callable[[], None]:
     """Time every lockstep hold of an engaged tick (an aircraft externally steered); returns undo."""
     original = world.Emulator._hold_at_tick
@@ -90,7 +129,11 @@ async def fly(setup: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]
     router: Callable[..., Any] | None = None
     if setup == "mavproxy":
         router = functools.partial(mavproxy, workdir=tmp / "mavproxy")
-    overrides: dict[str, dict[str, Any]] = {"planner": {"kind": args.planner}}
+    # the same command timeout both ways: a round trip through MAVProxy on a loaded host exceeds 0.3 s
+    overrides: dict[str, dict[str, Any]] = {
+        "planner": {"kind": args.planner},
+        "link": {"command_timeout_s": 1.0},
+    }
     if args.planner == "minmax":
         overrides["planner"].update({"worker": "process", "altitudes_m": (40.0, 45.0)})
     rig = Rig(
@@ -109,8 +152,12 @@ async def fly(setup: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]
         undo()
     ticks = [t for t in result.ticks if t["latency_s"] is not None]
     stats = result.daemon.stats()
+    lags = detection_lags_s(tmp / "run.tlog")
+    paired = [(t["latency_s"], lags[round(t["t_s"], 3)]) for t in ticks if round(t["t_s"], 3) in lags]
     return {
         "latency_ms": [1e3 * t["latency_s"] for t in ticks],
+        "lag_ms": [1e3 * lag for _, lag in paired],
+        "own_ms": [1e3 * (lat - lag) for lat, lag in paired],
         "solve_ms": [1e3 * t["solve_time_s"] for t in ticks if t["solve_time_s"] is not None],
         "hold_ms": [1e3 * h for h in holds],
         "rates": stats["telemetry_rates"],
@@ -134,6 +181,8 @@ async def main_async(args: argparse.Namespace) -> None:
               f"{r['lockstep_timeouts']} lockstep timeouts; {machine()}")
         print(summary("tick latency", r["latency_ms"]))
         print(summary("solve time", r["solve_ms"]))
+        print(summary("det. lag", r["lag_ms"]))
+        print(summary("daemon's own", r["own_ms"]))
         print(summary("round trip", r["hold_ms"]))
         for sysid, streams in r["rates"].items():
             text = ", ".join(
@@ -143,7 +192,8 @@ async def main_async(args: argparse.Namespace) -> None:
             print(f"    aircraft {sysid}: {text}")
     if "direct" in results and "mavproxy" in results:
         d, m = results["direct"], results["mavproxy"]
-        for key, name in (("latency_ms", "tick latency"), ("hold_ms", "round trip")):
+        for key, name in (("latency_ms", "tick latency"), ("lag_ms", "detection lag"),
+                          ("own_ms", "the daemon's own latency"), ("hold_ms", "round trip")):
             if d[key] and m[key]:
                 extra = statistics.fmean(m[key]) - statistics.fmean(d[key])
                 extra_med = statistics.median(m[key]) - statistics.median(d[key])

@@ -195,6 +195,9 @@ async def test_two_aircraft_engaged_through_mavproxy_with_rates_held(tmp_path: P
         real_time_factor=4.0,
         wall_limit_s=240.0,
         router=functools.partial(mavproxy, workdir=tmp_path / "mavproxy"),
+        # MAVProxy handles a packet per loop turn: on a loaded host a command's round trip through it
+        # exceeds the kit's 0.3 s (a routed link wants the longer timeouts a radio does)
+        daemon_overrides={"link": {"command_timeout_s": 1.0}},
     )
     since: list[float] = []
 
