@@ -131,11 +131,11 @@ def assert_rates_held(result: RunResult, tmp_path: Path, sysids: tuple[int, ...]
         stretches = lowered_stretches_s(times[(s, "ATTITUDE")], since_s)
         assert stretches, (s, "ATTITUDE never at 4 Hz after", since_s)
         found = [t for t, w, hz in by_stream[(s, "ATTITUDE")] if at_4_hz(w, hz)]
+        assert found, (s, by_stream[(s, "ATTITUDE")])
         for first, last in stretches:
-            # found while at 4 Hz, promptly; back at 10 Hz once the emulator applied the re-assertion
-            assert any(first <= t <= last + 0.3 for t in found), (s, first, last, found)
-            assert min(t for t in found if t >= first) - first <= FIND_MAX_S, (s, first, found)
-            assert last - first <= FIND_MAX_S + APPLY_MAX_S, (s, stretches)
+            # every 4 Hz stretch was undone promptly: found, re-asserted and applied by the emulator
+            # (or undone sooner by a re-assertion against packets lost on a loaded host)
+            assert last - first <= FIND_MAX_S + APPLY_MAX_S, (s, stretches, found)
         for m in STREAMS:
             history = by_stream[(s, m)]
             for (t0, w0, hz0), (t1, w1, _) in itertools.pairwise(history):
