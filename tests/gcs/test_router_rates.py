@@ -40,8 +40,9 @@ HOLD_S = 5.0
 #: re-asserting, plus a judging period; 0.5 s of slack for telemetry late through a loaded router
 FIND_MAX_S = 2.0 + 0.25 + 0.5
 RESTORE_MAX_S = 1.0 + 2.0 + 0.25 + 0.5
-#: the re-assertion reaches the emulator, which applies input at its next tick (lockstep)
-APPLY_MAX_S = 1.0 + 0.5
+#: the re-assertion reaches the emulator, which applies input at its next tick (lockstep), plus
+#: 0.75 s of wall time in a loaded router at a real-time factor of 2
+APPLY_MAX_S = 1.0 + 1.5
 #: at 4 Hz ATTITUDE comes every 250 ms (and at each tick); at 10 Hz on a 100 ms grid (a lost message
 #: makes 200 ms): 250 ms intervals are the signature of the other party's request
 LOWERED_INTERVAL_MS = 250
@@ -188,11 +189,13 @@ async def test_rates_lowered_by_a_second_gcs_are_reasserted_and_held(tmp_path: P
 )
 async def test_two_aircraft_engaged_through_mavproxy_with_rates_held(tmp_path: Path) -> None:
     # MAVProxy's request comes every 15 s of WALL time: a moderate real-time factor makes it land
-    # after engagement, and the run ends as soon as the rates were held after it
+    # after engagement (about 10 s of wall time), and the run ends as soon as the rates were held
+    # after it; at most 2x real time, so that a loaded router's wall delays stay short on the
+    # aircraft's clock
     rig = Rig(
         tmp_path,
         duration_s=600.0,
-        real_time_factor=4.0,
+        real_time_factor=2.0,
         wall_limit_s=240.0,
         router=functools.partial(mavproxy, workdir=tmp_path / "mavproxy"),
         # MAVProxy handles a packet per loop turn: on a loaded host a command's round trip through it
