@@ -16,6 +16,7 @@ from test_daemon_memory import TARGET, Harness
 
 from experiments.logs import read_run_log
 from gcs.config import GcsConfig
+from gcs.web.replay import read_replay, replay_hello
 
 # deliberately not the defaults, nor Table 1's values (TrackingParams.for_aircraft)
 PLANNER = {
@@ -103,6 +104,11 @@ async def test_meta_records_follow_the_planner_flown(tmp_path: Path) -> None:
         assert tick["status"] != "no_measurement"
     # and no tick before the first planner was planned
     assert all(r["status"] == "no_measurement" for r in lines[: planned[0][0]] if r["kind"] == "tick")
+
+    # the web replay shows the planner flown (its horizon and period), not the first record's null
+    hello = replay_hello(read_replay(run_log), "run")
+    assert hello["future_horizon"] == planned[0][1]["params"]["future_horizon"]
+    assert hello["sample_period_s"] == config.planner.sample_period_s
 
     log = read_run_log(run_log)
     assert log.meta == lines[0]
