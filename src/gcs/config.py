@@ -20,8 +20,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.authority import parse_pin
 from gcs.errors import ConfigError
-from planner.params import MHE_RESIDUAL_WEIGHTS
+from planner.params import (
+    DAEMON_LAMBDA_D,
+    DAEMON_LAMBDA_D_ONE_AIRCRAFT,
+    DAEMON_MHE_RESIDUAL_WEIGHTS,
+    FIRST_ORDER_POLICIES,
+    MHE_RESIDUAL_WEIGHTS,
+    RESTART_RULES,
+)
 
 __all__ = [
     "SECTIONS",
@@ -70,7 +78,13 @@ class LinkConfig:
         signing_passphrase: MAVLink 2 signing secret as a MAVProxy passphrase (SHA-256); empty = off.
         signing_key_hex: the 32-byte signing secret as 64 hex digits (overrides the passphrase).
         signing_link_id: link id of our signatures.
-        signing_required: refuse unsigned or badly signed incoming packets.
+        signing_required: refuse unsigned incoming packets (badly signed and replayed ones are
+            refused whenever a key is set).
+        pinned_addresses: ``"sysid=host:port"`` (or ``"sysid/compid=host:port"`` for one component):
+            packets claiming that sysid (component) from any other address are refused, whatever
+            their signature. Empty: routes are learnt (docs/SAFETY.md).
+        receive_buffer_bytes: SO_RCVBUF asked for each UDP socket (the kernel may cap it at
+            net.core.rmem_max; the granted size is in the statistics); 0 keeps the system default.
     """
 
     listen: tuple[str, ...] = ("127.0.0.1:14550",)
@@ -88,9 +102,17 @@ class LinkConfig:
     signing_key_hex: str = ""
     signing_link_id: int = 0
     signing_required: bool = False
+    pinned_addresses: tuple[str, ...] = ()
+    receive_buffer_bytes: int = 4 * 1024 * 1024
 
     def __post_init__(self) -> None:
         _check(bool(self.listen or self.connect), "link: need at least one listen or connect address")
+        for pin in self.pinned_addresses:
+            try:
+                parse_pin(pin)
+            except ValueError as exc:
+                raise ConfigError(f"link.pinned_addresses: {exc}") from None
+        _check(0 <= self.receive_buffer_bytes <= 1 << 30, "link.receive_buffer_bytes must be in 0..2**30")
         for a in self.listen:
             _check_address(a, "link.listen")
         for a in self.connect:
@@ -205,6 +227,13 @@ class PlannerConfig:
             with ``paper`` (see planner.params.TrackingParams). ``noise`` needs both sigmas > 0.
         past_horizon, future_horizon: L and K.
         max_iterations, max_attempts, time_budget_s, seed: solver options.
+        first_order_policy: ``fallback`` (default) flies only verified local min-max points and the
+            previous plan's next input otherwise; ``apply`` stops each attempt at its first
+            first-order stationary point and applies it even when it is not verified (the paper's
+            "% converge" read as a first-order test). See planner.params.SolverOptions, docs/SOLVER.md.
+        restart_rule: ``daemon`` (default: capped attempts, cold and boundary starts, time_budget_s)
+            or ``paper`` (140 iterations for every attempt, random restarts, T_s of wall time; for
+            reproducing the paper, not for live flight, where a step may then take up to T_s).
         sigma_position_m, sigma_altitude_m, sigma_euler_deg: geolocation noise of eq. (6).
         worker: ``process`` (a separate process: a crash or a long solve cannot stall the event loop)
             or ``thread``.
@@ -219,16 +248,18 @@ class PlannerConfig:
     beta1: float = 0.04
     beta2: float = 0.002
     lambda_u: float = 5.0
-    lambda_d: float = 55.0
-    lambda_d_one_aircraft: float = 80.0
+    lambda_d: float = DAEMON_LAMBDA_D
+    lambda_d_one_aircraft: float = DAEMON_LAMBDA_D_ONE_AIRCRAFT
     lambda_n: float = 40.0
-    mhe_residual_weights: str = "noise"
+    mhe_residual_weights: str = DAEMON_MHE_RESIDUAL_WEIGHTS
     past_horizon: int = 8
     future_horizon: int = 10
     max_iterations: int = 140
     max_attempts: int = 5
     time_budget_s: float = 0.5
     seed: int = 0
+    first_order_policy: str = "fallback"
+    restart_rule: str = "daemon"
     sigma_position_m: float = 2.5
     sigma_altitude_m: float = 4.0
     sigma_euler_deg: float = 3.0
@@ -242,6 +273,10 @@ class PlannerConfig:
         _check(self.mhe_residual_weights == "paper" or min(self.sigma_position_m, self.sigma_euler_deg) > 0.0,
                'planner.mhe_residual_weights = "noise" weighs residuals by the noise: it needs '
                'sigma_position_m > 0 and sigma_euler_deg > 0 (or set "paper")')
+        _check(self.first_order_policy in FIRST_ORDER_POLICIES,
+               f"planner.first_order_policy must be one of {', '.join(FIRST_ORDER_POLICIES)}")
+        _check(self.restart_rule in RESTART_RULES,
+               f"planner.restart_rule must be one of {', '.join(RESTART_RULES)}")
         _check(self.sample_period_s > 0.0, "planner.sample_period_s must be > 0")
         _check(all(s > 0.0 for s in self.airspeeds_mps), "planner.airspeeds_mps must be > 0")
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")
@@ -271,15 +306,24 @@ class SafetyConfig:
             left, commanding stops and the aircraft fall back to their own loiter.
         max_state_age_s: an aircraft whose latest telemetry is older than this (vehicle time) at a tick
             is left out of the plan for that tick (a team change) and not commanded.
-        max_consecutive_failures: planner steps in a row without convergence before disengaging.
+        max_consecutive_failures: planner steps in a row without a flown solve (CONVERGED, or STATIONARY
+            under first_order_policy = "apply") before disengaging.
         disengage_mode: after a disengagement: ``none`` (leave the mode; the autopilot loiters when
             setpoints stop), ``loiter`` or ``rtl`` (command that mode).
+        resume_on_control_mode: an aircraft whose mode someone else changed (commanding stopped at
+            once) is commanded again when its HEARTBEAT shows the control mode (GUIDED / OFFBOARD)
+            again, set by someone else; off: only an operator ``engage`` brings it back.
+        reengage_after_reboot: a rebooted aircraft (a new boot session) is a new aircraft: acquired,
+            warmed up and engaged again like at start-up (under ``auto_engage``); off: left alone
+            until an operator ``engage``.
     """
 
     max_detection_age_s: float = 2.5
     max_state_age_s: float = 1.0
     max_consecutive_failures: int = 5
     disengage_mode: str = "none"
+    resume_on_control_mode: bool = False
+    reengage_after_reboot: bool = True
 
     def __post_init__(self) -> None:
         _check(self.max_detection_age_s > 0.0, "safety.max_detection_age_s must be > 0")

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs import frames
+from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
@@ -192,6 +193,8 @@ class TickActions:
     mode_requests: list[int] = field(default_factory=list)
     release: list[int] = field(default_factory=list)
     evasive_accel_ned: tuple[float, float] | None = None
+    #: the PlanStatus value of the result the evasive d* comes from ("fallback": the previous plan's)
+    evasive_accel_source: str | None = None
     events: list[Event] = field(default_factory=list)
     record: dict[str, Any] = field(default_factory=dict)
 
@@ -213,6 +216,8 @@ class TrackerCore:
         self.phase = Phase.IDLE
         self.operator_engage = False
         self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
+        #: aircraft whose MAVLink sources conflict (gcs.authority.RouteTable): never commanded.
+        self.route_conflicts: set[int] = set()
         self.failures = FailureCounter(config.safety.max_consecutive_failures)
         self.session: _Session | None = None
         #: aircraft left out of the current plan because their telemetry was too old at the tick.
@@ -229,6 +234,8 @@ class TrackerCore:
             max_attempts=p.max_attempts,
             time_budget_s=p.time_budget_s,
             seed=p.seed,
+            first_order_policy=p.first_order_policy,
+            restart_rule=p.restart_rule,
         )
         self.roll_limit_rad = p.max_roll_rad
 
@@ -248,19 +255,41 @@ class TrackerCore:
 
     # -- authority -------------------------------------------------------------------------------
     def on_heartbeat(self, vs: VehicleState) -> Event | None:
-        """Operator override detection: a controlled aircraft left the mode we put it in."""
+        """Mode authority on a verified HEARTBEAT (gcs.authority.authority_on_heartbeat): a controlled
+        aircraft that left the mode we put it in is no longer commanded, at once; an overridden one
+        back in the control mode is commanded again when ``safety.resume_on_control_mode``."""
         s = vs.sysid
         hb = vs.heartbeat
-        if hb is None or self.authority.get(s) is not Authority.CONTROLLED:
+        current = self.authority.get(s)
+        if hb is None or current is None:
             return None
-        if self.profile.in_control_mode(hb.custom_mode):
+        in_mode = self.profile.in_control_mode(hb.custom_mode)
+        new, why = authority_on_heartbeat(current, in_mode, self.config.safety.resume_on_control_mode)
+        if why is None:
             return None
-        self.authority[s] = Authority.OVERRIDDEN
-        return Event(
+        self.authority[s] = new
+        return Event("warning" if new is Authority.OVERRIDDEN else "info", why,
+                     {"sysid": s, "custom_mode": hb.custom_mode})
+
+    def on_new_boot_session(self, sysid: int) -> list[Event]:
+        """The aircraft rebooted (its clock started again): under ``safety.reengage_after_reboot`` it
+        is a new aircraft, acquired and warmed up again and re-engaged like at start-up; otherwise it
+        is left alone until an operator ``engage``. The plan restarts (no window across a reboot)."""
+        current = self.authority.get(sysid)
+        if current is None:
+            return []
+        policy = self.config.safety.reengage_after_reboot
+        self.authority[sysid] = authority_on_new_boot(current, policy)
+        restarted = self.session is not None and sysid in self.session.sysids
+        if restarted:
+            self.session = None
+        return [Event(
             "warning",
-            "mode changed by someone else: stopped commanding this aircraft",
-            {"sysid": s, "custom_mode": hb.custom_mode},
-        )
+            "aircraft rebooted (new boot session): "
+            + ("acquired again, warm-up and engagement as at start-up" if policy
+               else "left alone until an operator engage"),
+            {"sysid": sysid, "authority": self.authority[sysid].value, "plan_restarted": restarted},
+        )]
 
     def mode_request_done(self, sysid: int, confirmed: bool) -> Event:
         if self.authority.get(sysid) is Authority.REQUESTING:
@@ -561,7 +590,7 @@ class TrackerCore:
         actions = TickActions(events=[])
         all_ready = all(self.ready(vehicles.get(s), now_s) for s in self.sysids)
         counted = result is not None and result.status is not PlanStatus.WARMING_UP
-        if counted and self.failures.record(result is not None and result.status is PlanStatus.CONVERGED):
+        if counted and self.failures.record(result is not None and result.solved):
             actions.events.extend(
                 self._disengage(f"{self.failures.consecutive} consecutive planner failures", latch=True)
             )
@@ -582,6 +611,8 @@ class TrackerCore:
             for j, s in enumerate(tick.sysids):
                 auth = self.authority[s]
                 u = safe_roll_command(float(result.roll_commands_rad[j]), self.roll_limit_rad)
+                if s in self.route_conflicts:
+                    continue  # its sources conflict: neither commanded nor asked for control
                 if auth is Authority.STANDBY:
                     self.authority[s] = Authority.REQUESTING
                     actions.mode_requests.append(s)
@@ -596,6 +627,7 @@ class TrackerCore:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
                 if accel.shape == (2,) and np.all(np.isfinite(accel)):
                     actions.evasive_accel_ned = frames.enu_accel_to_ned(accel)
+                    actions.evasive_accel_source = result.status.value
         # everything not commanded stops streaming, except a PX4 pre-stream in flight (stopping it
         # would make the OFFBOARD request fail)
         prestreaming = {
@@ -656,5 +688,8 @@ class TrackerCore:
             "attempts": 0 if result is None else result.attempts,
             "solve_time_s": 0.0 if result is None else result.solve_time_s,
             "first_attempt_converged": False if result is None else result.first_attempt_converged,
+            "first_order_stationary": False if result is None else result.first_order_stationary,
+            "verified_minmax": False if result is None else result.verified_minmax,
+            "evasive_accel_source": actions.evasive_accel_source,
             "latency_s": None,
         }
