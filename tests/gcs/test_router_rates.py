@@ -152,7 +152,8 @@ def assert_rates_held(result: RunResult, tmp_path: Path, sysids: tuple[int, ...]
     assert result.daemon.link is not None
     stats = result.daemon.link.stats
     assert stats.unroutable_sends == 0
-    assert stats.route_changes_refused == 0
+    assert stats.routes.conflicts == 0
+    assert stats.routes.conflicting_packets == 0
     assert result.daemon.stats()["telemetry_rates"][sysids[0]]["ATTITUDE"]["reasserts"] >= 1
 
 
