@@ -36,9 +36,10 @@ from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
 from gcs.payloads import tick_payloads
 from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
-from gcs.recorder import RunLog, TlogWriter
+from gcs.recorder import RunLog, TlogWriter, jsonable
 from gcs.safety import may_command, safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
+from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
 from mavlink_io import (
@@ -50,7 +51,7 @@ from mavlink_io import (
     dialect,
     parse_address,
 )
-from planner import PlanResult, PlanStatus, TrackingParams
+from planner import PlanResult, PlanStatus
 
 if TYPE_CHECKING:
     from gcs.web.live import LiveView
@@ -104,6 +105,10 @@ class Daemon:
         self._clock_timer: asyncio.TimerHandle | None = None
         self._last_sent_wall: dict[int, float] = {}
         self.streamer = SetpointStreamer(config.setpoints.rate_hz)
+        #: received rates of the requested streams; lowered ones are re-asserted (gcs.telemetry_rates)
+        self.rates = TelemetryRateMonitor(
+            self.sysids, dict.fromkeys(STREAMED_MESSAGE_IDS, config.link.telemetry_rate_hz)
+        )
         self.worker = PlannerWorker(planner_factory, config.planner.worker)
         if open_endpoint is _open_udp:  # the configured burst-sized receive buffer
             rcvbuf = config.link.receive_buffer_bytes
@@ -138,6 +143,8 @@ class Daemon:
         self._evasive_started = False
         self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
+        #: (kind, team, params) of the planner the run log's latest meta record describes
+        self._meta_planner: tuple[str, tuple[int, ...], Any] | None = None
         # bounded: the run log keeps the whole history, memory keeps only the latest records (for
         # tests and tools; a day at 1 Hz would otherwise hold ~90 000 tick records)
         self._early_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=EARLY_EVENTS)
@@ -196,6 +203,7 @@ class Daemon:
             "web": dataclasses.asdict(self.web.hub.stats) if self.web else {},
             "ticks_dropped": self.ticks_dropped,
             "setpoints_sent": self.setpoints_sent,
+            "telemetry_rates": self.rates.stats(),
             "clock": {
                 "offsets_ms": self.clocks.offsets(),
                 "sources": {s: self.clocks.source(s) for s in self.sysids},
@@ -479,6 +487,8 @@ class Daemon:
             self._event(Event("info", "aircraft connected", {"sysid": sysid}))
             if self.config.link.request_streams:
                 self._spawn(self._request_streams(sysid), f"streams-{sysid}")
+        if component == 1 and vs.time_boot_ms is not None:
+            self._watch_rates(sysid, msg.get_msgId(), vs.time_boot_ms)
         if component == CAMERA_COMPONENT:
             if vs.detection is not old.detection:
                 self._detection_arrived.set()
@@ -505,6 +515,24 @@ class Daemon:
             self._clock_events(
                 self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
             )
+
+    def _watch_rates(self, sysid: int, msg_id: int, time_boot_ms: int) -> None:
+        """Count the message on the aircraft's clock; when a stream is found lowered (another GCS, a
+        router's own stream requests: see gcs.telemetry_rates) re-assert them all, with an event."""
+        self.rates.observe(sysid, msg_id, time_boot_ms)
+        lowered = False
+        for verdict in self.rates.judge(sysid):
+            self._event(Event(*verdict.describe()))
+            lowered = lowered or verdict.verdict is Verdict.REASSERT
+        if lowered:  # another party's request changes the streams together: re-assert every one
+            self.rates.asserted(sysid, time_boot_ms)
+            self._spawn(self._reassert_streams(sysid), f"streams-reassert-{sysid}")
+
+    async def _reassert_streams(self, sysid: int) -> None:
+        interval_us = 1e6 / self.config.link.telemetry_rate_hz
+        for msg_id in STREAMED_MESSAGE_IDS:
+            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
+                                "stream re-assertion")
 
     def _new_boot_session(self, sysid: int) -> None:
         """Execute the core's decision on a rebooted aircraft: stop its setpoints at once."""
@@ -573,6 +601,7 @@ class Daemon:
         interval_us = 1e6 / self.config.link.telemetry_rate_hz
         for msg_id in STREAMED_MESSAGE_IDS:
             await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), "stream")
+        self.rates.asserted(sysid, self.vehicles[sysid].time_boot_ms)  # judged from here on
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
                 break
@@ -703,6 +732,8 @@ class Daemon:
                 self._event(ev)
             if any(ev.what == "disengaged" for ev in tick.events):
                 self._release_all()
+            if tick.spec is not None and tick.measurement is not None:
+                self._log_planner(tick.spec, tick.sysids, k, t_ms)
             result: PlanResult | None = None
             unbuilt = False
             if tick.measurement is not None and tick.spec is not None:
@@ -773,16 +804,36 @@ class Daemon:
                 self.config.engagement.target_sysid,
             )
 
-    def _write_tick(self, record: dict[str, Any]) -> None:
-        if self.run_log is not None and not self._meta_written:
+    def _write_meta(self, kind: str, params: Any, **planned: Any) -> None:
+        """A run-log meta record; the first one also releases the events held until then."""
+        if self.run_log is None:
+            return
+        origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
+        self.run_log.meta(origin, list(self.sysids), kind, params, **planned)
+        if not self._meta_written:
             self._meta_written = True
-            spec = self.core.session.spec if self.core.session is not None else None
-            params = spec.params if spec is not None else TrackingParams.for_aircraft(len(self.sysids))
-            origin = self.core.frame.origin.as_dict() if self.core.frame is not None else {}
-            self.run_log.meta(origin, list(self.sysids), self.config.planner.kind, dataclasses.asdict(params))
             for early in self._early_events:
                 self.run_log.write(early)
             self._early_events.clear()
+
+    def _log_planner(self, spec: PlannerSpec, team: tuple[int, ...], k: int, t_ms: int) -> None:
+        """Describe in the run log the planner that tick k is planned with, when it is not the one the
+        log last described: the first planner, a team change, new parameters (the header is written
+        from the planner flown, never from defaults)."""
+        params = jsonable(dataclasses.asdict(spec.params))
+        key = (spec.kind, team, params)
+        if key == self._meta_planner:
+            return
+        previous, self._meta_planner = self._meta_planner, key
+        reason = "planner" if previous is None else "team change" if previous[1] != team else "parameters"
+        self._write_meta(spec.kind, params, team=list(team), k=k, t_s=t_ms * 1e-3, reason=reason)
+
+    def _write_tick(self, record: dict[str, Any]) -> None:
+        if self.run_log is not None and not self._meta_written:
+            # the first tick has no planner yet (warm-up, target not seen): its meta line says so
+            self._write_meta(
+                self.config.planner.kind, None, team=None, k=record["k"], t_s=record["t_s"], reason="start"
+            )
         if self.run_log is not None:
             self.run_log.write(record)
         self.tick_records.append(record)

@@ -24,7 +24,9 @@ import numpy as np
 
 __all__ = ["JsonLogFormatter", "RunLog", "TlogWriter", "jsonable", "rotate_existing"]
 
-RUN_LOG_VERSION = 1
+#: 2: a ``meta`` record is written again whenever the planner changes, and ``params`` is null in a
+#: first record written before any planner exists (docs/INTERFACES.md section 4).
+RUN_LOG_VERSION = 2
 
 
 def rotate_existing(path: str | Path) -> Path | None:
@@ -87,8 +89,9 @@ def jsonable(value: Any) -> Any:
 
 
 class RunLog:
-    """JSON Lines run log of one run: one ``meta`` line, then ``tick`` and ``event`` lines; a previous
-    run's file at ``path`` is rotated (``rotated``: where it went)."""
+    """JSON Lines run log of one run: a ``meta`` line first, then ``tick`` and ``event`` lines, and a
+    new ``meta`` line before the first tick of every planner change; a previous run's file at ``path``
+    is rotated (``rotated``: where it went)."""
 
     def __init__(self, path: str | Path) -> None:
         self.rotated = rotate_existing(path)
@@ -101,7 +104,16 @@ class RunLog:
         self._file.write(json.dumps(jsonable(record), allow_nan=False, separators=(",", ":")) + "\n")
         self.lines += 1
 
-    def meta(self, origin: dict[str, float], sysids: list[int], planner: str, params: dict[str, Any]) -> None:
+    def meta(
+        self,
+        origin: dict[str, float],
+        sysids: list[int],
+        planner: str,
+        params: dict[str, Any] | None,
+        **planned: Any,
+    ) -> None:
+        """A meta record: ``params`` are the TrackingParams of the planner flown (None: none built
+        yet); ``planned`` adds what says when and why (``team``, ``k``, ``t_s``, ``reason``)."""
         self.write(
             {
                 "kind": "meta",
@@ -110,6 +122,7 @@ class RunLog:
                 "sysids": sysids,
                 "planner": planner,
                 "params": params,
+                **planned,
             }
         )
 

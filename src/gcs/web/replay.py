@@ -27,13 +27,16 @@ ReplayDocument = dict[str, Any]
 
 def read_replay(path: str | Path, truth: Sequence[Mapping[str, Any]] | None = None) -> ReplayDocument:
     """The replay document of a run log (docs/INTERFACES.md section 4). A last line cut short (a
-    killed daemon) is ignored; any other bad line raises ConfigError naming the line."""
+    killed daemon) is ignored; any other bad line raises ConfigError naming the line. ``meta`` is the
+    first meta record, with the params of the first planner flown (the first record may precede any
+    planner: its params are then null)."""
     path = Path(path)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except OSError as exc:
         raise ConfigError(f"cannot read run log {path}: {exc.strerror or exc}") from exc
     meta: dict[str, Any] | None = None
+    planner_params: dict[str, Any] | None = None
     ticks: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
     last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
@@ -43,8 +46,9 @@ def read_replay(path: str | Path, truth: Sequence[Mapping[str, Any]] | None = No
         try:
             obj = json.loads(line)
             kind = obj.get("kind")
-            if kind == "meta" and meta is None:
-                meta = obj
+            if kind == "meta":
+                meta = obj if meta is None else meta
+                planner_params = obj.get("params") if planner_params is None else planner_params
             elif kind == "tick":
                 ticks.append(tick_message(obj))
             elif kind == "event":
@@ -55,6 +59,8 @@ def read_replay(path: str | Path, truth: Sequence[Mapping[str, Any]] | None = No
             raise ConfigError(f"{path}:{i + 1}: not a run log line ({exc})") from exc
     if meta is None:
         raise ConfigError(f"{path}: no meta line (not a run log, or the run never ticked)")
+    if meta.get("params") is None and planner_params is not None:
+        meta = {**meta, "params": planner_params}
     return {"meta": meta, "ticks": ticks, "events": events, "truth": list(truth) if truth else None}
 
 
