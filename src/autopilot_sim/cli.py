@@ -156,6 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--lockstep", action="store_true", help="hold each control tick for the GCS")
     g.add_argument("--lockstep-timeout", type=float, default=2.0, metavar="S", help="wall bound per tick")
+    g.add_argument(
+        "--rtf-unheld",
+        dest="rtf_unheld",
+        type=_rtf,
+        default=None,
+        metavar="X|max",
+        help="with --lockstep: cap on the real-time factor until the GCS holds the clock (every aircraft "
+        "GUIDED/OFFBOARD, an evasive target driven), so mode switches land on the same ticks at any "
+        "host speed (default, or max: --rtf throughout)",
+    )
     g.add_argument("--control-period", type=float, default=1.0, metavar="S", help="control tick Ts [s]")
     g.add_argument("--camera-rate", type=float, default=5.0, metavar="HZ", help="detection rate [Hz]")
     g.add_argument("--physics-rate", type=float, default=100.0, metavar="HZ")
@@ -258,6 +268,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         real_time_factor=args.rtf,
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout,
+        unheld_real_time_factor=args.rtf_unheld,
         control_period_s=args.control_period,
         profile=Profile(args.profile),
         signing_passphrase=args.signing_passphrase,

@@ -216,6 +216,13 @@ class EmulatorConfig:
         real_time_factor: simulated seconds per wall second; None = as fast as possible.
         lockstep: hold the clock at each control tick for the GCS (docs/INTERFACES.md section 2).
         lockstep_timeout_s: wall-clock bound of each hold [s].
+        unheld_real_time_factor: in lockstep, the cap on simulated seconds per wall second while the
+            GCS does not hold the clock (:meth:`World.gcs_holds_clock`: some aircraft not yet in
+            GUIDED/OFFBOARD, or an input-taking target without its first input), None = use
+            ``real_time_factor`` throughout. Until the GCS holds the clock, nothing waits for its
+            mode commands, so a world run free would take them at host-speed-dependent instants;
+            capping only that phase keeps runs reproducible while the held phase runs as fast as the
+            GCS answers.
         control_period_s: Ts, the control tick period [s].
         profile: ArduPlane or PX4 wire behaviour.
         signing_passphrase: MAVLink 2 signing passphrase (SHA-256 key); None = no signing.
@@ -253,6 +260,7 @@ class EmulatorConfig:
     real_time_factor: float | None = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 2.0
+    unheld_real_time_factor: float | None = None
     control_period_s: float = 1.0
     profile: Profile = Profile.ARDUPILOT
     signing_passphrase: str | None = None
@@ -283,6 +291,10 @@ class EmulatorConfig:
         require(
             self.real_time_factor is None or 0.01 <= self.real_time_factor <= 10_000.0,
             "real-time factor must be in [0.01, 10000] (or None for as fast as possible)",
+        )
+        require(
+            self.unheld_real_time_factor is None or 0.01 <= self.unheld_real_time_factor <= 10_000.0,
+            "unheld real-time factor must be in [0.01, 10000] (or None for the real-time factor)",
         )
         require(0.05 <= self.lockstep_timeout_s <= 600.0, "lockstep timeout must be in [0.05, 600] s")
         require(0.01 <= self.control_period_s <= 60.0, "control period must be in [0.01, 60] s")
@@ -720,11 +732,24 @@ class World:
         s.targets = None  # input may change what the loops track: recompute at the next step
         return [(link, c, m) for c, m in s.endpoint.handle(msg, self.time_us, s.state)]
 
-    def tick_satisfied(self) -> bool:
-        """Lockstep: has the GCS answered the current tick (docs/INTERFACES.md section 2)?"""
+    def gcs_holds_clock(self) -> bool:
+        """Lockstep: does the GCS pace every tick (every aircraft externally steered and an
+        input-taking target already driven)? Before that, nothing waits for the GCS."""
+        te = self.target_endpoint
+        if te.takes_input and te.last_input_time_boot_ms is None:
+            return False
+        return all(s.modes.is_externally_steered for s in self.slots)
+
+    def tick_satisfied(self, exempt: frozenset[int] = frozenset()) -> bool:
+        """Lockstep: has the GCS answered the current tick (docs/INTERFACES.md section 2)?
+
+        Aircraft (slot indices) in ``exempt`` do not hold this tick: those that entered GUIDED/OFFBOARD
+        with the input applied at this very instant, whose HEARTBEAT reporting the mode has not been
+        sent yet, so the GCS (which takes control only once it has seen that mode) cannot answer.
+        """
         need_ms = self.lockstep_time_us // 1000
         for s in self.slots:
-            if s.modes.is_externally_steered:
+            if s.modes.is_externally_steered and s.index not in exempt:
                 # this instant on the aircraft's own clock (what the GCS must have stamped)
                 last = s.endpoint.last_setpoint_time_boot_ms
                 if last is None or last < s.endpoint.boot_time_ms(self.time_us):
@@ -935,10 +960,6 @@ class Emulator:
         world = self.world
         end_us = None if cfg.duration_s is None else round(cfg.duration_s * 1e6)
         rtf = cfg.real_time_factor
-        # Free run yields to the event loop every `chunk` steps (about 10 ms of wall time).
-        chunk_steps = max(1, round(0.01 * cfg.physics_rate_hz * (rtf if rtf is not None else 1.0)))
-        if rtf is None:
-            chunk_steps = max(1, round(0.1 * cfg.physics_rate_hz))  # 100 ms sim (~2 ms wall) per yield
         wall0 = time.monotonic()
         self.wall_start = wall0
         sim0_us = world.time_us
@@ -948,6 +969,13 @@ class Emulator:
         while not self._stop.is_set():
             if end_us is not None and world.time_us >= end_us:
                 break
+            pace = self._pace_now()
+            if pace != rtf:  # the pacing changed (GCS took or released the clock): restart its schedule
+                rtf, wall0, sim0_us = pace, time.monotonic(), world.time_us
+            # Free run yields to the event loop every `chunk` steps (about 10 ms of wall time).
+            chunk_steps = max(1, round(0.01 * cfg.physics_rate_hz * (rtf if rtf is not None else 1.0)))
+            if rtf is None:
+                chunk_steps = max(1, round(0.1 * cfg.physics_rate_hz))  # 100 ms sim (~2 ms wall) per yield
             for _ in range(chunk_steps):
                 self._send(world.step())
                 if cfg.lockstep and world.is_tick():
@@ -966,16 +994,27 @@ class Emulator:
                     continue
             await asyncio.sleep(0)
 
+    def _pace_now(self) -> float | None:
+        """The real-time factor that applies now (EmulatorConfig.unheld_real_time_factor)."""
+        cfg = self.config
+        if cfg.lockstep and cfg.unheld_real_time_factor is not None and not self.world.gcs_holds_clock():
+            return cfg.unheld_real_time_factor
+        return cfg.real_time_factor
+
     async def _hold_at_tick(self) -> None:
         """Lockstep: apply queued input, then hold until the tick is answered or the timeout passes."""
         world = self.world
         self._holding = True
         try:
+            steered = {s.index for s in world.slots if s.modes.is_externally_steered}
             while self._pending:
                 self._deliver(*self._pending.popleft())
+            # switched to GUIDED/OFFBOARD just now: the GCS has not seen the mode yet (tick_satisfied)
+            exempt = frozenset(s.index for s in world.slots
+                               if s.modes.is_externally_steered and s.index not in steered)
             await asyncio.sleep(0)  # let already-arrived datagrams in
             deadline = time.monotonic() + self.config.lockstep_timeout_s
-            while not world.tick_satisfied() and not self._stop.is_set():
+            while not world.tick_satisfied(exempt) and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     self.lockstep_timeouts += 1

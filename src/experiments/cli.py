@@ -82,7 +82,9 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
     p.add_argument("--rtf", type=_rtf, default=RunOptions().real_time_factor, metavar="X|max",
                    help="cap on simulated seconds per wall second; lockstep also waits for the daemon "
-                        "(default: %(default)s)")
+                        "(default: max; with lockstep the phase before the daemon holds the clock, its "
+                        f"mode switch, is capped at {RunOptions().unheld_real_time_factor:g}x so results do "
+                        "not depend on host speed)")
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
                         f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")

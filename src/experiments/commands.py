@@ -114,8 +114,17 @@ def emulator_argv(
     ]
     if options.lockstep:
         argv.append("--lockstep")
+        argv.extend(_unheld_rtf_args(options))
     argv.extend(options.emulator_extra_args)
     return argv
+
+
+def _unheld_rtf_args(options: RunOptions) -> list[str]:
+    """``--rtf-unheld`` when it caps below ``--rtf`` (a slower overall cap applies to both phases)."""
+    unheld, rtf = options.unheld_real_time_factor, options.real_time_factor
+    if unheld is None or (rtf is not None and rtf <= unheld):
+        return []
+    return ["--rtf-unheld", f"{unheld:g}"]
 
 
 def daemon_config(
