@@ -3,6 +3,7 @@
     experiments reproduce [--cases all] [--seeds 1] [--planner minmax|standoff|both] [--out DIR] ...
     experiments demo [--out DIR]
     experiments analyse --truth-log T --run-log R [--figures DIR]
+    experiments study teams [--sizes 1-4] [--seeds 1-10] [--executor local|dask --scheduler URL] ...
 
 Options are parsed here only; the rest of the package receives frozen objects.
 """
@@ -26,6 +27,8 @@ from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, CaseSpec, RunOptions, parse_case_selection
+from experiments.study_cli import add_study_parser, run_study
+from experiments.teams import TEAM_SIZES, with_team
 from gcs.config import PlannerConfig
 from planner.params import MHE_RESIDUAL_WEIGHTS
 
@@ -108,11 +111,15 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--planner", choices=("minmax", "standoff", "both"), default="both",
                      help="planner(s) to run (default: both, so the report compares them)")
     rep.add_argument("--jobs", type=int, default=2, help="runs at the same time (default: 2)")
+    rep.add_argument("--aircraft", type=int, choices=TEAM_SIZES, default=2,
+                     help="team size N: sysids 1..N at 40, 45, 50, 55 m, spread on the warm-up circle "
+                          "(docs/TEAMS.md; default: 2, the paper's)")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     demo = sub.add_parser("demo", help="two aircraft track a target for 5 simulated minutes")
     _common(demo, "demo-output")
     demo.add_argument("--planner", choices=("minmax", "standoff"), default="minmax")
     demo.add_argument("--seed", type=int, default=1)
+    add_study_parser(sub, _common)
     ana = sub.add_parser("analyse", help="metrics (and figures) from an existing truth log and run log")
     ana.add_argument("--truth-log", type=Path, required=True)
     ana.add_argument("--run-log", type=Path, required=True)
@@ -143,6 +150,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "protocol": f"{options.warmup_s:g} s warm-up (stationary target, discarded), then "
                     f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
         "airframe": options.airframe,
+        "aircraft": f"{options.n_aircraft} (altitudes {', '.join(f'{h:g}' for h in options.altitudes_m)} m)",
         "lockstep": str(options.lockstep),
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
@@ -151,6 +159,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
                                          if options.mhe_residual_weights is None
                                          else options.mhe_residual_weights),
         "seeds": ", ".join(map(str, options.seeds)),
+        "multi-seed cells": "mean ± 95 % CI over the seeds (Student t); every seed's value in the JSON",
         "recorded drive": drive,
         "runs": str(n_runs),
         "wall time": f"{wall_s:.0f} s ({options.jobs} at a time)",
@@ -176,7 +185,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     cases = parse_case_selection(args.cases)
     seeds = parse_seeds(args.seeds)
     planners = ("minmax", "standoff") if args.planner == "both" else (args.planner,)
-    options = _options(args, seeds, args.jobs, planners[0])
+    options = with_team(_options(args, seeds, args.jobs, planners[0]), args.aircraft)
     plans = plan_runs(cases, seeds, planners)
     print(f"experiments: {len(plans)} runs ({len(cases)} cases x {len(seeds)} seeds x "
           f"{len(planners)} planners), "
@@ -242,6 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _reproduce(args)
         if args.command == "demo":
             return _demo(args)
+        if args.command == "study":
+            return run_study(args, _options, parse_seeds)
         return _analyse(args)
     except ExperimentError as exc:
         print(f"experiments: error: {exc}", file=sys.stderr)

@@ -29,6 +29,7 @@ import numpy.typing as npt
 from experiments.errors import InsufficientDataError
 from experiments.frames import check_origins, ned_to_enu
 from experiments.logs import RunLog, TruthLog
+from experiments.stats import mean_ci
 
 __all__ = [
     "AlignedCase",
@@ -330,11 +331,13 @@ def case_metrics(
 
 @dataclass(frozen=True, slots=True)
 class Spread:
-    """Mean and sample standard deviation of one value over Monte Carlo seeds (std NaN for 1 seed)."""
+    """Mean, sample standard deviation and 95 % Student-t confidence half-width of one value over
+    Monte Carlo seeds (std and ci95 NaN for 1 seed; :func:`experiments.stats.mean_ci`)."""
 
     mean: float
     std: float
     n: int
+    ci95: float = math.nan
 
 
 def summarise_seeds(rows: Sequence[Mapping[str, float]]) -> dict[str, Spread]:
@@ -349,6 +352,7 @@ def summarise_seeds(rows: Sequence[Mapping[str, float]]) -> dict[str, Spread]:
             mean=float(vals.mean()) if vals.size else math.nan,
             std=float(vals.std(ddof=1)) if vals.size >= 2 else math.nan,
             n=int(vals.size),
+            ci95=mean_ci(vals, 0.95).half_width,
         )
     return out
 

@@ -4,7 +4,8 @@ For each planner and each scenario, Tables 3-5 (rows = statistics, columns = win
 paper's value and ours); Table 2 (compute); and, when both planners ran, a min-max-vs-standoff table
 saying which one is better per statistic (lower is better for every row: cost, spread, distances,
 errors, and rho, where more negative means stronger distance coordination).
-With several seeds, ours is "mean ± std" over the seeds.
+With several seeds, ours is "mean ± 95 % CI" over the seeds (Student t, :mod:`experiments.stats`);
+the JSON also has the std and every seed's value.
 """
 
 from __future__ import annotations
@@ -104,8 +105,8 @@ def _fmt(value: float | None, digits: int) -> str:
 def _fmt_spread(s: Spread | None, digits: int) -> str:
     if s is None or s.n == 0:
         return "failed"
-    if s.n >= 2 and math.isfinite(s.std):
-        return f"{_fmt(s.mean, digits)} ± {_fmt(s.std, digits)}"
+    if s.n >= 2 and math.isfinite(s.ci95):
+        return f"{_fmt(s.mean, digits)} ± {_fmt(s.ci95, digits)}"
     return _fmt(s.mean, digits)
 
 
@@ -271,8 +272,8 @@ def report_markdown(
 
 def _spread_json(s: Spread | None) -> dict[str, Any]:
     if s is None:
-        return {"mean": None, "std": None, "n": 0}
-    return {"mean": _num(s.mean), "std": _num(s.std), "n": s.n}
+        return {"mean": None, "std": None, "ci95_half_width": None, "n": 0}
+    return {"mean": _num(s.mean), "std": _num(s.std), "ci95_half_width": _num(s.ci95), "n": s.n}
 
 
 def _num(v: float | None) -> float | None:

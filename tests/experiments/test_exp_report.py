@@ -56,13 +56,15 @@ def test_markdown_puts_the_paper_beside_ours_and_compares_planners(tmp_path: Pat
     summaries = summarise(outcomes)
     paper = load_paper_tables()
     md = report_markdown(summaries, paper, {"seeds": "1, 2"})
-    assert "| avg g(x) | m² | 130.7 | 130.0 ± 14.1 |" in md  # paper 130.7 for const_vel 6 m/s
-    assert "| ρ(r1, r2) | – | -0.430 | -0.400 ± 0.141 |" in md
+    # mean ± 95 % CI over the 2 seeds: t_{0.975, 1} s / sqrt(2) = 12.706 x 14.142 / 1.414 = 127.1
+    assert "| avg g(x) | m² | 130.7 | 130.0 ± 127.1 |" in md  # paper 130.7 for const_vel 6 m/s
+    assert "| ρ(r1, r2) | – | -0.430 | -0.400 ± 1.271 |" in md
     assert "**130.0** / 200.0" in md  # min-max has the lower cost
     assert "gcs exited with status 3" in md
     data = report_json(summaries, paper)
     row = data["cases"][0]["tracking"]["avg_g_m2"]
-    assert row == {"paper": 130.7, "mean": 130.0, "std": pytest.approx(14.142, abs=1e-3), "n": 2}
+    assert row == {"paper": 130.7, "mean": 130.0, "std": pytest.approx(14.142, abs=1e-3),
+                   "ci95_half_width": pytest.approx(127.062, abs=1e-3), "n": 2}
     json.dumps(data, allow_nan=False)  # strict JSON: NaN became null
 
 
