@@ -218,7 +218,8 @@ class EmulatorConfig:
         lockstep_timeout_s: wall-clock bound of each hold [s].
         unheld_real_time_factor: in lockstep, the cap on simulated seconds per wall second while the
             GCS does not hold the clock (:meth:`World.gcs_holds_clock`: some aircraft not yet in
-            GUIDED/OFFBOARD, or an input-taking target without its first input), None = use
+            GUIDED/OFFBOARD, or an input-taking target without its first input; and from the tick at
+            which an aircraft entered GUIDED to the next, while the GCS confirms it), None = use
             ``real_time_factor`` throughout. Until the GCS holds the clock, nothing waits for its
             mode commands, so a world run free would take them at host-speed-dependent instants;
             capping only that phase keeps runs reproducible while the held phase runs as fast as the
@@ -935,6 +936,8 @@ class Emulator:
                     self._deliver(index, msg)
 
     _holding = False
+    #: aircraft (slot indices) that entered GUIDED/OFFBOARD at the latest tick (see _hold_at_tick)
+    _switching: frozenset[int] = frozenset()
 
     def _deliver(self, index: int, msg: MavlinkMessage) -> None:
         for link_index, comp, m in self.world.deliver(index, msg):
@@ -997,7 +1000,9 @@ class Emulator:
     def _pace_now(self) -> float | None:
         """The real-time factor that applies now (EmulatorConfig.unheld_real_time_factor)."""
         cfg = self.config
-        if cfg.lockstep and cfg.unheld_real_time_factor is not None and not self.world.gcs_holds_clock():
+        if cfg.lockstep and cfg.unheld_real_time_factor is not None and (
+            self._switching or not self.world.gcs_holds_clock()
+        ):
             return cfg.unheld_real_time_factor
         return cfg.real_time_factor
 
@@ -1012,6 +1017,8 @@ class Emulator:
             # switched to GUIDED/OFFBOARD just now: the GCS has not seen the mode yet (tick_satisfied)
             exempt = frozenset(s.index for s in world.slots
                                if s.modes.is_externally_steered and s.index not in steered)
+            # ... and until the next tick the GCS is still taking control: pace it as unheld
+            self._switching = exempt
             await asyncio.sleep(0)  # let already-arrived datagrams in
             deadline = time.monotonic() + self.config.lockstep_timeout_s
             while not world.tick_satisfied(exempt) and not self._stop.is_set():

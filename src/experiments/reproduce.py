@@ -97,7 +97,10 @@ async def _run_all(
         total=round(len(plans) * options.sim_duration_s), unit="sim-s", desc="simulating", file=sys.stderr,
         disable=not show_progress, dynamic_ncols=True, smoothing=0.1,
     )
-    done = 0
+    done = running = failed = 0
+
+    def counts() -> str:  # the bar itself shows the ETA (from the simulated seconds' rate)
+        return f"{done - failed}/{len(plans)} done, {running} running, {failed} failed"
 
     def update(i: int, t: float) -> None:
         progress[i] = min(t, options.sim_duration_s)
@@ -105,19 +108,23 @@ async def _run_all(
         bar.refresh()
 
     async def one(i: int, plan: RunPlan) -> RunRecord | BaseException:
-        nonlocal done
+        nonlocal done, running, failed
         async with semaphore:
+            running += 1
+            bar.set_postfix_str(counts())
             try:
                 record = await run_case(
                     plan.case, plan.seed, options.with_planner(plan.planner), plan.folder(out_dir), programs,
                     lambda t: update(i, t),
                 )
             except ExperimentError as exc:
-                bar.write(f"FAILED {plan.label}: {describe_failure(exc)}")
+                failed += 1
+                bar.write(f"FAILED {plan.label}: {describe_failure(exc)} (logs: {plan.folder(out_dir)})")
                 return exc
             finally:
                 done += 1
-                bar.set_postfix_str(f"{done}/{len(plans)} runs")
+                running -= 1
+                bar.set_postfix_str(counts())
             update(i, options.sim_duration_s)
             return record
 

@@ -47,6 +47,7 @@ def emulator(argv: list[str]) -> int:
     marker = truth.parent / "killed_worker_once"
     if MODE == "kill_worker_once" and seed == 2 and not marker.exists():
         marker.write_text(str(os.getppid()))
+        (truth.parent / "orphan.pid").write_text(str(os.getpid()))
         os.kill(os.getppid(), signal.SIGKILL)
         time.sleep(60)  # orphaned: the retry must stop it (experiments.executors.stop_leftovers)
         return 0

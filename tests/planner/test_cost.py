@@ -18,7 +18,7 @@ def _r2(x: np.ndarray, params: TrackingParams) -> np.ndarray:
                      for j in range(n)])
 
 
-@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_stage_cost_against_fused_covariance_form(n: int) -> None:
     params = TrackingParams.for_aircraft(n)
     rng = np.random.default_rng(n)
