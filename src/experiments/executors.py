@@ -35,7 +35,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,8 +60,11 @@ __all__ = [
     "converged_solve_times",
     "fused_term_mean",
     "make_executor",
+    "result_from_json",
+    "result_to_json",
     "run_task",
     "stop_leftovers",
+    "task_fingerprint",
 ]
 
 EXECUTORS: tuple[str, ...] = ("local", "dask")
@@ -133,6 +136,41 @@ class TaskResult:
     def failure_line(self) -> str:
         return (f"FAILED {self.planner} N={self.n_aircraft} {self.case.name} seed {self.seed}: "
                 f"{self.error} (logs: {self.host}:{self.folder})")
+
+
+def task_fingerprint(task: RunTask) -> str:
+    """What a stored result must have been run with to stand for ``task`` (case, seed, options)."""
+    return repr((task.case, task.seed, task.options))
+
+
+def result_to_json(result: TaskResult, task: RunTask) -> dict[str, Any]:
+    """A finished result as JSON (without its logs), tagged with the task's fingerprint."""
+    def clean(m: Mapping[str, float] | None) -> dict[str, float | None] | None:
+        return None if m is None else {k: (float(v) if math.isfinite(v) else None) for k, v in m.items()}
+
+    return {
+        "fingerprint": task_fingerprint(task), "key": result.key,
+        "case": [result.case.scenario, result.case.wind_speed_mps], "seed": result.seed,
+        "n_aircraft": result.n_aircraft, "planner": result.planner, "host": result.host,
+        "folder": result.folder, "error": result.error, "tracking": clean(result.tracking),
+        "compute": clean(result.compute), "notes": clean(result.notes),
+        "solve_times_s": list(result.solve_times_s), "wall_time_s": result.wall_time_s,
+        "attempts": result.attempts,
+    }
+
+
+def result_from_json(data: Mapping[str, Any]) -> TaskResult:
+    def restore(m: Mapping[str, float | None] | None) -> dict[str, float] | None:
+        return None if m is None else {k: (math.nan if v is None else float(v)) for k, v in m.items()}
+
+    return TaskResult(
+        key=data["key"], case=CaseSpec(data["case"][0], float(data["case"][1])), seed=int(data["seed"]),
+        n_aircraft=int(data["n_aircraft"]), planner=data["planner"], host=data["host"],
+        folder=data["folder"], error=data["error"], tracking=restore(data["tracking"]),
+        compute=restore(data["compute"]), notes=restore(data["notes"]) or {},
+        solve_times_s=tuple(float(t) for t in data["solve_times_s"]),
+        wall_time_s=float(data["wall_time_s"]), attempts=int(data["attempts"]),
+    )
 
 
 def converged_solve_times(run: RunLog, window: SteadyWindow) -> tuple[float, ...]:

@@ -31,7 +31,15 @@ from pathlib import Path
 from typing import Any
 
 from experiments.commands import CasePaths, daemon_config, to_toml
-from experiments.executors import Executor, Progress, RunTask, TaskResult
+from experiments.executors import (
+    Executor,
+    Progress,
+    RunTask,
+    TaskResult,
+    result_from_json,
+    result_to_json,
+    task_fingerprint,
+)
 from experiments.runner import Programs
 from experiments.scenarios import CaseSpec, RunOptions
 from experiments.stats import MeanCI, mean_ci, percentile
@@ -298,21 +306,47 @@ def run_teams_study(
     programs: Programs | None = None,
     on_result: Callable[[TaskResult, Progress], None] | None = None,
     warm: Callable[[], object] | None = None,
+    resume: bool = False,
 ) -> tuple[TeamsSummary, list[TaskResult], float]:
-    """Run the study on ``executor``; returns its summary, every result (task order) and the wall time."""
+    """Run the study on ``executor``; returns its summary, every result (task order) and the wall time.
+
+    Each successful run's result is stored as ``<out_dir>/<key>/result.json``; with ``resume``, a task
+    whose stored result was run with the same case, seed and options (:func:`task_fingerprint`) is not
+    run again (an interrupted or extended study only runs what is missing; failures are retried).
+    """
     start = time.monotonic()
     tasks = plan_team_tasks(sizes, cases, seeds, options, programs)
-    if warm is not None:
-        executor.prepare(warm)
-    progress = Progress(total=len(tasks), slots=executor.slots)
     results: dict[str, TaskResult] = {}
-    for result in executor.run(tasks, progress):
+    if resume:
+        results = {t.key: r for t in tasks if (r := _stored_result(out_dir, t)) is not None}
+    todo = [t for t in tasks if t.key not in results]
+    if warm is not None and todo:
+        executor.prepare(warm)
+    progress = Progress(total=len(todo), slots=executor.slots)
+    by_key = {t.key: t for t in todo}
+    for result in executor.run(todo, progress) if todo else ():
         results[result.key] = result
+        if result.ok:
+            folder = out_dir / result.key
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "result.json").write_text(
+                json.dumps(result_to_json(result, by_key[result.key]), allow_nan=False), encoding="utf-8")
         if on_result is not None:
             on_result(result, progress)
     ordered = [results[t.key] for t in tasks]
     summary = summarise_teams(ordered, sizes, cases, seeds)
     return summary, ordered, time.monotonic() - start
+
+
+def _stored_result(out_dir: Path, task: RunTask) -> TaskResult | None:
+    path = out_dir / task.key / "result.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if data.get("fingerprint") != task_fingerprint(task) or data.get("error") is not None:
+        return None
+    return result_from_json(data)
 
 
 def write_teams_outputs(summary: TeamsSummary, out_dir: Path, header: Mapping[str, str],
@@ -336,11 +370,13 @@ def tqdm_progress(total: int, slots: int, enabled: bool) -> Callable[[TaskResult
     bar.set_postfix_str(Progress(total=total, slots=slots).line())
 
     def update(result: TaskResult, progress: Progress) -> None:
+        if bar.total != progress.total:  # runs reused by --resume are not run
+            bar.total = progress.total
         bar.update(1)
         bar.set_postfix_str(progress.line())
         if not result.ok:
             bar.write(result.failure_line())
-        if progress.finished >= total:
+        if progress.finished >= progress.total:
             bar.close()
 
     return update

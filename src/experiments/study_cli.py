@@ -55,6 +55,9 @@ def add_study_parser(sub: Any, common: Callable[[argparse.ArgumentParser, str], 
                             "back into --out either way")
     teams.add_argument("--jobs", type=int, default=2, help="local runs at the same time (default: 2)")
     teams.add_argument("--no-figures", action="store_true", help="skip teams.png")
+    teams.add_argument("--resume", action="store_true",
+                       help="reuse the runs of --out that finished with the same case, seed and options "
+                            "(result.json in each run folder); run only the others")
 
 
 def run_study(args: argparse.Namespace, make_options: OptionsFactory,
@@ -73,15 +76,15 @@ def run_study(args: argparse.Namespace, make_options: OptionsFactory,
         summary, results, wall = run_teams_study(
             executor, sizes, cases, seeds, options, out,
             on_result=tqdm_progress(n_runs, executor.slots, not args.quiet),
-            warm=_Warm(sizes, options, cases[0], out),
+            warm=_Warm(sizes, options, cases[0], out), resume=args.resume,
         )
     finally:
         executor.close()
     header = {
         "protocol": f"{options.warmup_s:g} s warm-up, then {options.steady_s:g} s steady state; lockstep "
                     f"{options.lockstep}; airframe {options.airframe}; planner {options.planner}",
-        "teams": "; ".join(f"N = {n}: sysids 1-{n} at {', '.join(f'{h:g}' for h in team_altitudes_m(n))} m"
-                           for n in sizes),
+        "teams": "; ".join(f"N = {n}: {'sysid 1' if n == 1 else f'sysids 1-{n}'} at "
+                           f"{', '.join(f'{h:g}' for h in team_altitudes_m(n))} m" for n in sizes),
         "seeds": ", ".join(map(str, seeds)),
         "executor": f"{args.executor} ({executor.slots} slots)",
         "wall time": f"{wall:.0f} s for {n_runs} runs",
