@@ -90,6 +90,10 @@ def run_study(args: argparse.Namespace, make_options: OptionsFactory,
         "wall time": f"{wall:.0f} s for {n_runs} runs",
     }
     paths = write_teams_outputs(summary, out, header, figure=not args.no_figures)
+    if args.json is not None:  # --json PATH: the same JSON also there
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_bytes(paths["json"].read_bytes())
+        paths["json copy"] = args.json
     print(paths["markdown"].read_text(encoding="utf-8"))
     failed = sum(not r.ok for r in results)
     print(f"\nwall time {wall:.0f} s; {failed} of {n_runs} runs failed; "

@@ -84,6 +84,13 @@ def test_local_pool_and_dask_give_the_same_numbers(tmp_path: Path, client: Any) 
             assert r.tracking is not None
             assert r.tracking["avg_min_r_m"] == pytest.approx(_expected_min_r(r.seed), rel=1e-6)
     assert numbers["local"] == numbers["dask"]
+    # --resume: every run of the local study finished, so nothing runs again and the numbers stay
+    reran: list[TaskResult] = []
+    _, resumed, _ = run_teams_study(LocalExecutor(1, tmp_path / "local"), sizes, CASES, seeds, OPTIONS,
+                                    tmp_path / "local", _programs(), on_result=lambda r, p: reran.append(r),
+                                    resume=True)
+    assert reran == []
+    assert _numbers(resumed) == numbers["local"]
     assert summaries["local"].by_size == summaries["dask"].by_size
     # the Dask worker's logs came back into the client's folder, at the same relative path
     key = "runs/n2/minmax/const_vel-3-seed2"

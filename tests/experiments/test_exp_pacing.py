@@ -8,13 +8,15 @@ trajectory: the run logs' commands and the truth logs' states are compared exact
 
 from __future__ import annotations
 
+import asyncio
 import json
 from pathlib import Path
 
 import pytest
 
 from experiments.commands import CasePaths, emulator_argv
-from experiments.reproduce import plan_runs, run_experiments
+from experiments.reproduce import analyse_run
+from experiments.runner import run_case
 from experiments.scenarios import CaseSpec, RunOptions
 
 pytest.importorskip("autopilot_sim.cli")
@@ -48,23 +50,24 @@ def _trajectory(folder: Path) -> tuple[list[object], list[object]]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(400)
-def test_held_phase_at_full_speed_gives_the_numbers_of_a_capped_run(tmp_path: Path) -> None:
+async def test_held_phase_at_full_speed_gives_the_numbers_of_a_capped_run(tmp_path: Path) -> None:
     # Before the daemon holds the clock nothing waits for it: that phase is paced on the wall clock in
     # both runs, at 1x here (the default 5x leaves the daemon 200 ms per tick, which a host at load 13
     # on 2 cores did not always give it). What is compared is the held phase: 2x against as fast as
-    # the daemon answers.
-    runs = {}
-    for name, rtf in (("default", RunOptions().real_time_factor), ("capped", 2.0)):
-        options = RunOptions(warmup_s=20.0, steady_s=15.0, airframe="kinematic", seeds=(2,),
-                             case_timeout_s=300.0, jobs=1, real_time_factor=rtf, unheld_real_time_factor=1.0)
-        plans = plan_runs([CASE], (2,), ("minmax",))
-        (outcome,), _ = run_experiments(plans, options, tmp_path / name, show_progress=False, figures=False)
-        assert outcome.error is None, outcome.error
-        assert outcome.tracking is not None
-        assert outcome.notes["engaged_at_s"] < 20.0
-        runs[name] = outcome
-    assert runs["default"].tracking == runs["capped"].tracking
-    assert runs["default"].notes["engaged_at_s"] == runs["capped"].notes["engaged_at_s"]
-    a, b = (_trajectory(runs[n].folder) for n in ("default", "capped"))
+    # the daemon answers. The two runs go at the same time (each has its own ports and folder).
+    def options(rtf: float | None) -> RunOptions:
+        return RunOptions(warmup_s=16.0, steady_s=10.0, airframe="kinematic", seeds=(2,),
+                          case_timeout_s=300.0, jobs=1, real_time_factor=rtf, unheld_real_time_factor=1.0)
+
+    variants = {"default": options(RunOptions().real_time_factor), "capped": options(2.0)}
+    records = await asyncio.gather(*(run_case(CASE, 2, o, tmp_path / name) for name, o in variants.items()))
+    outcomes = {name: analyse_run(rec, variants[name], None, draw=False)
+                for name, rec in zip(variants, records, strict=True)}
+    for o in outcomes.values():
+        assert o.tracking is not None
+        assert o.notes["engaged_at_s"] < 16.0
+    assert outcomes["default"].tracking == outcomes["capped"].tracking
+    assert outcomes["default"].notes["engaged_at_s"] == outcomes["capped"].notes["engaged_at_s"]
+    a, b = (_trajectory(tmp_path / name) for name in variants)
     assert a[0] == b[0]
     assert a[1] == b[1]
