@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments.errors import ScenarioError
-from experiments.executors import EXECUTORS, make_executor
+from experiments.executors import EXECUTORS, Progress, TaskResult, make_executor
 from experiments.scenarios import RunOptions, parse_case_selection
 from experiments.study import run_teams_study, tqdm_progress, warm_team_caches, write_teams_outputs
 from experiments.teams import TEAM_SIZES, team_altitudes_m
@@ -72,10 +72,17 @@ def run_study(args: argparse.Namespace, make_options: OptionsFactory,
     print(f"experiments study teams: {n_runs} runs (N = {', '.join(map(str, sizes))} x {len(cases)} cases "
           f"x {len(seeds)} seeds), {options.sim_duration_s:g} simulated s each, on {args.executor} "
           f"({executor.slots} at a time); output in {out}", file=sys.stderr)
+    show = tqdm_progress(n_runs, executor.slots, not args.quiet)
+    ran = 0
+
+    def on_result(result: TaskResult, progress: Progress) -> None:
+        nonlocal ran
+        ran += 1
+        show(result, progress)
+
     try:
         summary, results, wall = run_teams_study(
-            executor, sizes, cases, seeds, options, out,
-            on_result=tqdm_progress(n_runs, executor.slots, not args.quiet),
+            executor, sizes, cases, seeds, options, out, on_result=on_result,
             warm=_Warm(sizes, options, cases[0], out), resume=args.resume,
         )
     finally:
@@ -87,7 +94,8 @@ def run_study(args: argparse.Namespace, make_options: OptionsFactory,
                            f"{', '.join(f'{h:g}' for h in team_altitudes_m(n))} m" for n in sizes),
         "seeds": ", ".join(map(str, seeds)),
         "executor": f"{args.executor} ({executor.slots} slots)",
-        "wall time": f"{wall:.0f} s for {n_runs} runs",
+        "wall time": f"{wall:.0f} s for {ran} runs" + (f" ({n_runs - ran} reused from earlier, --resume)"
+                                                         if ran < n_runs else ""),
     }
     paths = write_teams_outputs(summary, out, header, figure=not args.no_figures)
     if args.json is not None:  # --json PATH: the same JSON also there
