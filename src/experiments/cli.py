@@ -4,6 +4,7 @@
     experiments demo [--out DIR] [--web HOST:PORT]
     experiments analyse --truth-log T --run-log R [--figures DIR]
     experiments view RUN_DIR [--web HOST:PORT] [--no-truth]
+    experiments study teams [--sizes 1-4] [--seeds 1-10] [--executor local|dask --scheduler URL] ...
 
 Options are parsed here only; the rest of the package receives frozen objects.
 """
@@ -29,6 +30,8 @@ from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, AUTOPILOTS, CaseSpec, RunOptions, parse_case_selection
+from experiments.study_cli import add_study_parser, run_study
+from experiments.teams import TEAM_SIZES, with_team
 from gcs.config import PlannerConfig
 from planner.blas import use_single_thread_blas
 from planner.params import FIRST_ORDER_POLICIES, MHE_RESIDUAL_WEIGHTS, RESTART_RULES
@@ -86,7 +89,13 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
     p.add_argument("--rtf", type=_rtf, default=RunOptions().real_time_factor, metavar="X|max",
                    help="cap on simulated seconds per wall second; lockstep also waits for the daemon "
-                        "(default: %(default)s)")
+                        "(default: max; with lockstep the phase before the daemon holds the clock is "
+                        "capped by --rtf-unheld)")
+    p.add_argument("--rtf-unheld", type=_positive, default=RunOptions().unheld_real_time_factor, metavar="X",
+                   help="with lockstep, the cap until the daemon holds the clock (its warm-up and mode "
+                        "switch, which nothing waits for): results repeat if the daemon answers each of "
+                        "those ticks within 1/X s of wall time; lower it on a loaded host (default: "
+                        "%(default)s)")
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
                         f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")
@@ -124,6 +133,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--planner", choices=("minmax", "standoff", "both"), default="both",
                      help="planner(s) to run (default: both, so the report compares them)")
     rep.add_argument("--jobs", type=int, default=2, help="runs at the same time (default: 2)")
+    rep.add_argument("--aircraft", type=int, choices=TEAM_SIZES, default=2,
+                     help="team size N: sysids 1..N at 40, 45, 50, 55 m, spread on the warm-up circle "
+                          "(docs/TEAMS.md; default: 2, the paper's)")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     demo = sub.add_parser("demo", help="two aircraft track a target for 5 simulated minutes")
     _common(demo, "demo-output")
@@ -136,6 +148,7 @@ def _parser() -> argparse.ArgumentParser:
     view.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
                       help="where to serve it (default: %(default)s)")
     view.add_argument("--no-truth", action="store_true", help="leave the truth out")
+    add_study_parser(sub, _common)
     ana = sub.add_parser("analyse", help="metrics (and figures) from an existing truth log and run log")
     ana.add_argument("--truth-log", type=Path, required=True)
     ana.add_argument("--run-log", type=Path, required=True)
@@ -157,6 +170,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         autopilot=args.autopilot, sitl_binary=args.sitl_binary, sitl_speedup=args.sitl_speedup,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
+        unheld_real_time_factor=args.rtf_unheld,
     )
 
 
@@ -169,6 +183,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
                     f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
         "airframe": options.airframe if options.autopilot == "emulator" else
                     f"ArduPlane SITL (ArduPilot's plane model), --speedup {options.sitl_speedup:g}",
+        "aircraft": f"{options.n_aircraft} (altitudes {', '.join(f'{h:g}' for h in options.altitudes_m)} m)",
         "lockstep": str(options.lockstep and options.autopilot == "emulator"),
         "planners": ", ".join(planners),
         "min-max lambda_d": (f"daemon default ({PlannerConfig().lambda_d:g})" if options.lambda_d is None
@@ -180,6 +195,7 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
                                        or f"daemon default ({PlannerConfig().first_order_policy})"),
         "min-max restart rule": options.restart_rule or f"daemon default ({PlannerConfig().restart_rule})",
         "seeds": ", ".join(map(str, options.seeds)),
+        "multi-seed cells": "mean ± 95 % CI over the seeds (Student t); every seed's value in the JSON",
         "recorded drive": drive,
         "runs": str(n_runs),
         "wall time": f"{wall_s:.0f} s ({options.jobs} at a time)",
@@ -205,7 +221,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     cases = parse_case_selection(args.cases)
     seeds = parse_seeds(args.seeds)
     planners = ("minmax", "standoff") if args.planner == "both" else (args.planner,)
-    options = _options(args, seeds, args.jobs, planners[0])
+    options = with_team(_options(args, seeds, args.jobs, planners[0]), args.aircraft)
     plans = plan_runs(cases, seeds, planners)
     print(f"experiments: {len(plans)} runs ({len(cases)} cases x {len(seeds)} seeds x "
           f"{len(planners)} planners), "
@@ -302,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _demo(args)
         if args.command == "view":
             return _view(args)
+        if args.command == "study":
+            return run_study(args, _options, parse_seeds)
         return _analyse(args)
     except ExperimentError as exc:
         print(f"experiments: error: {exc}", file=sys.stderr)
