@@ -88,8 +88,13 @@ async def test_twenty_percent_packet_loss_both_ways(tmp_path: Path) -> None:
     dump(result)
     assert rig.relay_obj is not None
     stats = rig.relay_obj.stats
-    assert 0.15 < stats.dropped_up / stats.up < 0.25
-    assert 0.15 < stats.dropped_down / stats.down < 0.25
+    # the link really lost a fifth of the packets each way: each datagram is dropped with probability
+    # 0.2, so the observed fraction over n datagrams is within 4.5 binomial standard deviations of it
+    # (a false alarm once in 10^5 runs; a fixed 0.15-0.25 band failed about 1 run in 20 on the ~400
+    # downlink datagrams of a loaded run, whose count depends on the wall-clock setpoint repeats)
+    for dropped, total in ((stats.dropped_up, stats.up), (stats.dropped_down, stats.down)):
+        assert total >= 200
+        assert abs(dropped / total - 0.2) < 4.5 * math.sqrt(0.2 * 0.8 / total), (dropped, total)
     late = ticks_between(result, 15.0, 50.0)
     # a tick whose telemetry is partly lost is still planned (after the tick wait, with the latest
     # states), so nearly every tick is planned and both aircraft commanded
