@@ -547,7 +547,7 @@ class Daemon:
             if tick.measurement is not None and tick.spec is not None:
                 try:
                     if tick.reset:
-                        await self.worker.reset(tick.spec)
+                        await self.worker.prime(tick.spec, tick.history)
                     result = await self.worker.step(tick.spec, tick.measurement)
                 except PlannerWorkerError as exc:
                     self._event(Event("error", "planner worker error", {"error": str(exc)}))

@@ -13,7 +13,7 @@ import asyncio
 import concurrent.futures
 import multiprocessing
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,19 +83,27 @@ def _process_init(factory: PlannerFactory) -> None:
     _PROCESS_CACHE = _Cache(factory)
 
 
-def _process_call(op: str, spec: PlannerSpec, measurement: Measurement | None) -> Any:
+_Payload = Measurement | Sequence[Measurement] | None
+
+
+def _process_call(op: str, spec: PlannerSpec, measurement: _Payload) -> Any:
     assert _PROCESS_CACHE is not None  # set by the initializer
     return _call(_PROCESS_CACHE, op, spec, measurement)
 
 
-def _call(cache: _Cache, op: str, spec: PlannerSpec, measurement: Measurement | None) -> Any:
+def _call(cache: _Cache, op: str, spec: PlannerSpec, measurement: _Payload) -> Any:
     planner = cache.get(spec)
     if op == "prepare":
         return None
     if op == "reset":
         planner.reset()
         return None
-    if measurement is None:
+    if op == "prime":
+        planner.reset()
+        for m in measurement if isinstance(measurement, Sequence) else ():
+            planner.step(m)  # fewer than L + 1 measurements: the MHE only stores them
+        return None
+    if not isinstance(measurement, Measurement):
         raise PlannerWorkerError("step needs a measurement")
     return planner.step(measurement)
 
@@ -133,7 +141,7 @@ class PlannerWorker:
             initargs=(self._factory,),
         )
 
-    async def _run(self, op: str, spec: PlannerSpec, measurement: Measurement | None) -> Any:
+    async def _run(self, op: str, spec: PlannerSpec, measurement: _Payload) -> Any:
         loop = asyncio.get_running_loop()
         try:
             if self.mode == "thread":
@@ -154,6 +162,11 @@ class PlannerWorker:
 
     async def reset(self, spec: PlannerSpec) -> None:
         await self._run("reset", spec, None)
+
+    async def prime(self, spec: PlannerSpec, history: Sequence[Measurement]) -> None:
+        """Reset the planner of ``spec`` and feed it ``history`` (at most L measurements, oldest first:
+        the estimation window of a new session, see gcs.window), in one call."""
+        await self._run("prime", spec, list(history))
 
     async def step(self, spec: PlannerSpec, measurement: Measurement) -> PlanResult:
         result: PlanResult = await self._run("step", spec, measurement)

@@ -28,6 +28,7 @@ from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
 from gcs.vehicle import VehicleState
+from gcs.window import MeasurementWindow, WindowEntry
 from planner import (
     GeolocationNoise,
     InvalidMeasurementError,
@@ -161,8 +162,6 @@ class _Session:
     spec: PlannerSpec
     last_k: int
     fed: int = 0
-    psi_prev: dict[int, float] = field(default_factory=dict)
-    applied_paper: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -180,6 +179,12 @@ class TickInput:
     spec: PlannerSpec | None = None
     reset: bool = False
     events: list[Event] = field(default_factory=list)
+    #: with ``reset``: the measurements of the ticks before k for the new session's team (oldest
+    #: first, at most L), to be fed to the fresh planner before ``measurement`` (gcs.window).
+    history: list[Measurement] = field(default_factory=list)
+    #: False when no detection of this tick exists and the target output is the planner's own
+    #: one-step prediction (a short detection gap, see prepare_tick).
+    target_measured: bool = True
 
 
 @dataclass(slots=True)
@@ -231,6 +236,16 @@ class TrackerCore:
             seed=p.seed,
         )
         self.roll_limit_rad = p.max_roll_rad
+        #: every tick's measurements, kept across planner sessions (team changes, missed ticks)
+        self.window = MeasurementWindow(p.past_horizon + 2)
+        #: per aircraft: its latest unwrapped heading, and the roll command applied since the last
+        #: tick (paper convention; absent: it flew on its own autopilot, the measured roll is used)
+        self._psi_prev: dict[int, float] = {}
+        self._applied: dict[int, float] = {}
+        #: the team of the last planned tick (kept when its session ends, for re-seeding)
+        self._last_team: tuple[int, ...] = ()
+        #: (k, target East-North [m]) predicted for tick k by the plan of tick k - 1
+        self._predicted_target: tuple[int, FloatArray] | None = None
 
     # -- origin ----------------------------------------------------------------------------------
     def learn_origin(self, vehicles: Mapping[int, VehicleState]) -> Event | None:
@@ -479,11 +494,17 @@ class TrackerCore:
                 candidates[s] = max(options, key=lambda d: d.time_boot_ms)
         fresh = fresh_detections(candidates.values(), t_ms, self.config.safety.max_detection_age_s)
         views = [v for v in (self._detection_view(d, vehicles, t_ms) for d in fresh) if v is not None]
+        # Only detections of this tick's period measure y_g at k; older ones (a short dropout, up to
+        # max_detection_age_s) would put an old position at time k (15 m off for a 7.5 m/s target 2 s
+        # later): the tick then carries the planner's own prediction instead (gap_fill_target).
+        period_s = self.config.planner.sample_period_s
+        current = [v for v in views if v.age_s < period_s]
         tick.detections = views
-        if views:
+        used = current or views
+        if used:
             try:
                 fused, cov = fuse_geolocations(
-                    np.array([[v.east_m, v.north_m] for v in views]), np.array([v.cov_en_m2 for v in views])
+                    np.array([[v.east_m, v.north_m] for v in used]), np.array([v.cov_en_m2 for v in used])
                 )
                 tick.fused_en_m, tick.fused_cov_m2 = fused, cov
             except InvalidMeasurementError as exc:
@@ -499,6 +520,12 @@ class TrackerCore:
                 )
                 self.session = None
             return tick
+        target = np.asarray(tick.fused_en_m)
+        if not current:
+            tick.target_measured = False
+            target = self.gap_fill_target(k, target)
+        # the measurement of every fresh aircraft goes into the window, planned or not
+        entry = self._window_entry(k, [s for s in self.sysids if ready[s]], vehicles, target, tick)
         active = tuple(s for s in self.sysids if ready[s] and self.authority[s] is not Authority.OVERRIDDEN)
         if self.phase is Phase.ENGAGED and len(active) < len(self.sysids):
             lost = [s for s in self.sysids if s not in active]
@@ -515,34 +542,38 @@ class TrackerCore:
             len(self._height_samples[s]) < MIN_HEIGHT_SAMPLES for s in active
         ):
             return tick  # altitudes from telemetry: average a few ticks first (GPS height is noisy)
+        team, history = self._choose_team(active, k)
         session = self.session
-        if session is None or session.sysids != active or k != session.last_k + 1:
-            heights = {s: self._altitude_estimate(s) for s in active}
-            spec = PlannerSpec(self.config.planner.kind, self._params_for(active, heights), self.options)
-            if session is not None:
+        if session is None or session.sysids != team or k != session.last_k + 1:
+            heights = {s: self._altitude_estimate(s) for s in team}
+            spec = PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options)
+            if session is not None or history:
                 events.append(
                     Event(
                         "info",
                         "planner restarted",
-                        {"sysids": list(active), "previous": list(session.sysids)},
+                        {
+                            "sysids": list(team),
+                            "previous": [] if session is None else list(session.sysids),
+                            "seeded_ticks": len(history),
+                        },
                     )
                 )
-            session = _Session(active, spec, k - 1)
+            session = _Session(team, spec, k - 1)
             self.session = session
             tick.reset = True
-        rows = []
-        applied = []
-        for s in active:
-            row, _ = self._uav_paper_state(vehicles[s], session.psi_prev.get(s))
-            session.psi_prev[s] = row[2]
-            rows.append(row)
-            applied.append(session.applied_paper.get(s, row[3]))
-        tick.sysids = active
+            tick.history = history
+        self._last_team = team
+        rows = [list(entry.rows[s]) for s in team]
+        tick.sysids = team
         tick.uav_states = rows
         tick.spec = session.spec
         try:
             tick.measurement = Measurement(
-                np.array(rows), np.asarray(tick.fused_en_m), np.array(applied), tick.fused_cov_m2
+                np.array(rows),
+                target,
+                np.array([entry.applied_rad[s] for s in team]),
+                tick.fused_cov_m2,
             )
         except InvalidMeasurementError as exc:
             events.append(Event("warning", "invalid measurement", {"error": str(exc)}))
@@ -550,8 +581,84 @@ class TrackerCore:
             return tick
         session.last_k = k
         session.fed += 1
-        session.applied_paper.clear()
         return tick
+
+    def gap_fill_target(self, k: int, held_en_m: FloatArray) -> FloatArray:
+        """The target output y_g for a tick without a detection of its own: the plan of tick k - 1
+        predicted the target at k as x_hat_{k-1|k-1} advanced one period at its estimated velocity;
+        without such a plan, the latest detection held (``held_en_m``).
+
+        Eq. (10)'s term lambda_n ||y_k - C x_k||^2 then ties x_k to the estimator's own prediction
+        rather than to a measurement: it adds no information (the residual is zero at the previous
+        solution's trajectory) and biases nothing beyond that tick's share of the window; a held old
+        detection instead puts the target where it was seconds ago."""
+        predicted = self._predicted_target
+        if predicted is not None and predicted[0] == k:
+            return predicted[1].copy()
+        return np.asarray(held_en_m, dtype=np.float64)
+
+    def _window_entry(
+        self,
+        k: int,
+        sysids: list[int],
+        vehicles: Mapping[int, VehicleState],
+        target_en_m: FloatArray,
+        tick: TickInput,
+    ) -> WindowEntry:
+        """Record tick k's outputs of ``sysids`` (headings unwrapped per aircraft across sessions)."""
+        rows: dict[int, tuple[float, float, float, float]] = {}
+        applied: dict[int, float] = {}
+        for s in sysids:
+            row, _ = self._uav_paper_state(vehicles[s], self._psi_prev.get(s))
+            self._psi_prev[s] = row[2]
+            rows[s] = (row[0], row[1], row[2], row[3])
+            applied[s] = self._applied.get(s, row[3])
+        self._applied.clear()
+        entry = WindowEntry(k, rows, applied, target_en_m, tick.fused_cov_m2, tick.target_measured)
+        self.window.record(entry)
+        return entry
+
+    def _choose_team(self, active: tuple[int, ...], k: int) -> tuple[tuple[int, ...], list[Measurement]]:
+        """The team to plan for at tick k and, for a new session, its seeding history.
+
+        All active aircraft, seeded with their common window; but while aircraft that are back (a
+        link outage, a reboot) lack a full window of their own, the team that was planned last goes
+        on without them (no gap in its setpoints), until the whole team's window is complete."""
+        horizon = self.config.planner.past_horizon
+        history = self.window.history(active, k, horizon)
+        if len(history) >= horizon:
+            return active, history
+        previous = tuple(s for s in self._last_team if s in active)
+        if previous and previous != active:
+            session = self.session
+            if session is not None and session.sysids == previous and k == session.last_k + 1:
+                return previous, []
+            previous_history = self.window.history(previous, k, horizon)
+            if len(previous_history) > len(history):
+                return previous, previous_history
+        return active, history
+
+    def on_reboot(self, sysid: int) -> list[Event]:
+        """An aircraft rebooted (a new boot session): its share of the estimation window and its
+        heading branch are dropped, and the planner session it was in ends, so that nothing is stitched
+        across the reboot; the others are re-planned at the next tick from their own window."""
+        self.window.drop_aircraft(sysid)
+        self._psi_prev.pop(sysid, None)
+        self._applied.pop(sysid, None)
+        self._height_samples.pop(sysid, None)
+        self._last_team = tuple(s for s in self._last_team if s != sysid)
+        if self.session is not None and sysid in self.session.sysids:
+            self.session = None
+        return [Event("warning", "aircraft rebooted: its estimation window is dropped", {"sysid": sysid})]
+
+    def on_timeline_restart(self) -> None:
+        """The reference timeline restarted (every aircraft rebooted, or a lone one): no window."""
+        self.window.clear()
+        self._psi_prev.clear()
+        self._applied.clear()
+        self._last_team = ()
+        self._predicted_target = None
+        self.session = None
 
     # -- after planning --------------------------------------------------------------------------
     def finish_tick(
@@ -590,7 +697,7 @@ class TrackerCore:
                         actions.prestream_mav_rad[s] = frames.mav_roll_from_paper(u)
                 elif auth is Authority.CONTROLLED and u is not None:
                     actions.commands_mav_rad[s] = frames.mav_roll_from_paper(u)
-                    session.applied_paper[s] = u
+                    self._applied[s] = u
                     commands_paper.append(u)
             if self.config.engagement.evasive_target and result.worst_case_target_accel_mps2 is not None:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
@@ -607,8 +714,19 @@ class TrackerCore:
             set(actions.release)
             | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
         )
+        self._predicted_target = self._predict_target(tick, result)
         actions.record = self._record(tick, result, actions)
         return actions
+
+    def _predict_target(self, tick: TickInput, result: PlanResult | None) -> tuple[int, FloatArray] | None:
+        """The target position at tick k + 1 from the estimate x_hat_{k|k} (position + T_s velocity)."""
+        n = len(tick.sysids)
+        est = None if result is None else result.state_estimate
+        if est is None or n == 0 or len(est) < 4 * n + 4:
+            return None
+        x = np.asarray(est, dtype=np.float64)
+        predicted = x[4 * n : 4 * n + 2] + self.config.planner.sample_period_s * x[4 * n + 2 : 4 * n + 4]
+        return (tick.k + 1, predicted) if np.all(np.isfinite(predicted)) else None
 
     def _record(self, tick: TickInput, result: PlanResult | None, actions: TickActions) -> dict[str, Any]:
         n = len(tick.sysids)
@@ -640,6 +758,7 @@ class TrackerCore:
                 for d in tick.detections
             ],
             "fused_target_en_m": tick.fused_en_m,
+            "target_measured": tick.target_measured,
             "fused_cov_en_m2": tick.fused_cov_m2,
             "state_estimate": est,
             "target_estimate_en_m": None if est is None or len(est) < 4 * n + 2 else est[4 * n : 4 * n + 2],
