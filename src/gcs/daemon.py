@@ -387,12 +387,23 @@ class Daemon:
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
             new, before = (vs.attitude, old.attitude) if kind == "ATTITUDE" else (vs.position, old.position)
             if new is not None and new is not before:  # accepted (not a rejected or out-of-order copy)
+                reboots = self.clocks.reboots(sysid)
                 self._clock_events(self.clocks.observe_telemetry(sysid, new.time_boot_ms, now))
+                if self.clocks.reboots(sysid) != reboots:
+                    self._on_reboot(sysid)
             self._on_telemetry(sysid, vs, now)
         elif kind == "SYSTEM_TIME" and component == 1:
             self._clock_events(
                 self.clocks.observe_system_time(sysid, int(msg.time_unix_usec), int(msg.time_boot_ms), now)
             )
+
+    def _on_reboot(self, sysid: int) -> None:
+        """An aircraft's clock restarted (gcs.clock_sync: a new boot session): its setpoints stop (they
+        were stamped on its old clock) and its share of the estimation window is dropped; the others
+        are re-planned at the next tick. Engagement policy after a reboot is the authority logic's."""
+        self.streamer.stop(sysid)
+        for ev in self.core.on_reboot(sysid):
+            self._event(ev)
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
         t = vs.time_boot_ms
@@ -411,7 +422,12 @@ class Daemon:
         ref = self.clocks.to_reference
         times = [t for t in (ref(v.sysid, telemetry_time_ms(v)) for v in live) if t is not None]
         latest = [t for t in (ref(v.sysid, v.time_boot_ms) for v in live) if t is not None]
+        restarts = self.clock.restarts
         k = self.clock.update(times, now, latest)
+        if self.clock.restarts != restarts:
+            self.core.on_timeline_restart()
+            self._event(Event("warning", "reference timeline went back (reboot): tick count restarted",
+                              {"k": k}))
         if k is None:
             pending = self.clock.pending_since_s
             if pending is not None and self._clock_timer is None and not self._stop.is_set():

@@ -27,7 +27,7 @@ from gcs.detections import Detection
 from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
-from gcs.vehicle import VehicleState
+from gcs.vehicle import REBOOT_JUMP_MS, VehicleState
 from gcs.window import MeasurementWindow, WindowEntry
 from planner import (
     GeolocationNoise,
@@ -64,17 +64,23 @@ class TickClock:
     when some lag, ``wait_s`` of wall time after the first one did (a lost datagram or a silent
     aircraft must not stop the others from being served; the laggards' latest states are used, and an
     aircraft whose state is too old is left out of the plan by :meth:`TrackerCore.prepare_tick`).
-    Each tick is reported once. A timeline that jumps back by more than a minute (reboot of a lone
-    aircraft or of the emulator) restarts the count.
+    Each tick is reported once. A timeline that jumps back by more than ``restart_jump_ms`` (the
+    reboot of a lone aircraft or of the emulator: the same bound that declares a reboot, 10 s, see
+    gcs.vehicle.REBOOT_JUMP_MS) restarts the count at once (``restarts`` counts them), so ticks never
+    wait for the new clock to catch up with the old one.
 
     Times given here must be on one timeline: each aircraft's ``time_boot_ms`` minus its boot-clock
     offset (:class:`gcs.clock_sync.ClockSync`; all offsets are 0 when the aircraft share one clock).
     ``by_telemetry`` and ``by_wall`` count the ticks found each way (``last_trigger`` the latest).
     """
 
-    def __init__(self, sample_period_s: float, wait_s: float = 0.25) -> None:
+    def __init__(
+        self, sample_period_s: float, wait_s: float = 0.25, restart_jump_ms: int = REBOOT_JUMP_MS
+    ) -> None:
         self.period_ms = sample_period_s * 1000.0
         self.wait_s = wait_s
+        self.restart_jump_ms = restart_jump_ms
+        self.restarts = 0
         self.last_k: int | None = None
         #: wall time at which some (not all) aircraft first reported the next tick, if pending.
         self.pending_since_s: float | None = None
@@ -99,8 +105,9 @@ class TickClock:
         k_all = int(min(times_ms) // self.period_ms)
         k_any = int(max(latest_ms or times_ms) // self.period_ms)
         last = self.last_k
-        if last is not None and k_any < last - 60_000 / self.period_ms:
-            last = None  # the vehicle clock went back: reboot
+        if last is not None and max(latest_ms or times_ms) < last * self.period_ms - self.restart_jump_ms:
+            last = None  # the reference timeline went back: a reboot
+            self.restarts += 1
         if last is None or k_all > last:
             self.last_k = k_all
             self.pending_since_s = None
@@ -538,10 +545,11 @@ class TrackerCore:
             _, up = self._uav_paper_state(vehicles[s], None)
             samples = self._height_samples.setdefault(s, collections.deque(maxlen=60))
             samples.append(up - (self._ground_up(candidates[s]) if s in candidates else 0.0))
-        if len(self.config.planner.altitudes_m) == 0 and any(
-            len(self._height_samples[s]) < MIN_HEIGHT_SAMPLES for s in active
-        ):
-            return tick  # altitudes from telemetry: average a few ticks first (GPS height is noisy)
+        if len(self.config.planner.altitudes_m) == 0:
+            # altitudes from telemetry: average a few ticks of each aircraft first (GPS height is noisy)
+            active = tuple(s for s in active if len(self._height_samples[s]) >= MIN_HEIGHT_SAMPLES)
+            if not active:
+                return tick
         team, history = self._choose_team(active, k)
         session = self.session
         if session is None or session.sysids != team or k != session.last_k + 1:
@@ -645,7 +653,6 @@ class TrackerCore:
         self.window.drop_aircraft(sysid)
         self._psi_prev.pop(sysid, None)
         self._applied.pop(sysid, None)
-        self._height_samples.pop(sysid, None)
         self._last_team = tuple(s for s in self._last_team if s != sysid)
         if self.session is not None and sysid in self.session.sysids:
             self.session = None

@@ -132,9 +132,10 @@ async def test_warm_up_then_guided_then_roll_setpoints(harness: Harness) -> None
     )
     records = records[MIN_HEIGHT_SAMPLES - 1 :]
     statuses = [r["status"] for r in records]
-    assert statuses[:8] == ["warming_up"] * 8, statuses
-    assert statuses[8] == "converged", statuses
-    assert not any(r["engaged"] for r in records[:9])  # tick 8 only requests GUIDED
+    # ... while the estimation window fills (gcs.window): the first plan is seeded with the L = 8 ticks
+    # measured meanwhile and converges at once, no warm-up of its own
+    assert statuses[0] == "converged", statuses
+    assert not records[0]["engaged"]  # that tick only requests GUIDED
     # both aircraft were put in GUIDED by DO_SET_MODE(1, 15) after warm-up, not before
     for a in harness.aircraft.values():
         assert a.mode == GUIDED

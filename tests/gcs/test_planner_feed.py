@@ -23,14 +23,15 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 class RecordingPlanner:
-    """The standoff baseline, recording (spec, measurement) of every step."""
+    """The standoff baseline, recording (spec, measurement) of every step (None: a reset)."""
 
-    def __init__(self, spec: PlannerSpec, calls: list[tuple[PlannerSpec, Measurement]]) -> None:
+    def __init__(self, spec: PlannerSpec, calls: list[tuple[PlannerSpec, Measurement | None]]) -> None:
         self.spec = spec
         self.inner = StandoffPlanner(spec.params)
         self.calls = calls
 
     def reset(self) -> None:
+        self.calls.append((self.spec, None))
         self.inner.reset()
 
     def step(self, measurement: Measurement) -> PlanResult:
@@ -52,10 +53,10 @@ def truth_paper_state(truth: list[dict[str, Any]], t_s: float, sysids: list[int]
 
 
 async def test_daemon_feeds_the_planner_what_the_measurement_model_produces(tmp_path: Path) -> None:
-    calls: list[tuple[PlannerSpec, Measurement]] = []
+    recorded: list[tuple[PlannerSpec, Measurement | None]] = []
 
     def factory(spec: PlannerSpec) -> Planner:
-        return RecordingPlanner(spec, calls)
+        return RecordingPlanner(spec, recorded)
 
     # altitudes NOT configured: the daemon must take them from telemetry (height above the ground
     # plane of the detections), as the emulator flies them (40 and 45 m)
@@ -63,6 +64,18 @@ async def test_daemon_feeds_the_planner_what_the_measurement_model_produces(tmp_
     result = await rig.run()
     ticks = {t["k"]: t for t in result.ticks}
     planned = [t for t in result.ticks if t["sysids"] == [1, 2] and t["status"] != "no_measurement"]
+    # a new session is seeded with its window (gcs.window) right after its reset: those are not ticks
+    seeded = [e["seeded_ticks"] for e in result.events if e["what"] == "planner restarted"]
+    calls: list[tuple[PlannerSpec, Measurement]] = []
+    skip = 0
+    for spec_, m in recorded:
+        if m is None:
+            skip = seeded.pop(0) if seeded else 0
+        elif skip:
+            skip -= 1
+        else:
+            calls.append((spec_, m))
+    assert not seeded
     assert len(calls) == len(planned)
     assert len(calls) >= 60
     spec = calls[-1][0]

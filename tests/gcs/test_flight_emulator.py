@@ -1,0 +1,70 @@
+"""The daemon's flight behaviour against the real emulator over loopback UDP (lockstep, kinematic
+airframe, in-process so emulator truth can be read), with the min-max MPC/MHE planner: a lost aircraft,
+a 2 s detection dropout and its return cost no warm-up (setpoints at the next tick, the estimation
+window kept, gcs.window). Assertions use the run log, the .tlog and the emulator's truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from emulator_kit import ID_CAMERA_TRACKING_GEO_STATUS, Packet, Rig, message_dropout, outage
+from test_faults_emulator import assert_common_safety, dump, modes_between, setpoint_stamps, ticks_between
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+L = 8  # the planner's past horizon (default config)
+
+
+async def test_lost_aircraft_and_detection_dropout_cost_no_warm_up(tmp_path: Path) -> None:
+    lose_2 = outage(2, 35_000, 40_000)
+    no_camera = message_dropout(ID_CAMERA_TRACKING_GEO_STATUS, 49_000, 51_000)
+
+    def drop(p: Packet) -> bool:
+        return lose_2(p) or no_camera(p)
+
+    rig = Rig(
+        tmp_path,
+        duration_s=68.0,
+        relay=True,
+        drop=drop,
+        daemon_overrides={"planner": {"kind": "minmax", "worker": "thread", "altitudes_m": (40.0, 45.0)}},
+    )
+    result = await rig.run()
+    dump(result)
+    assert rig.relay_obj is not None
+    assert rig.relay_obj.stats.dropped_by_msgid[ID_CAMERA_TRACKING_GEO_STATUS] >= 15
+    events = result.events
+    stale = [e for e in events if e["what"].startswith("aircraft telemetry stale") and e["sysid"] == 2]
+    assert stale
+    t_lost = stale[0]["t_s"]
+    assert 35.0 <= t_lost <= 37.5
+    # aircraft 1 was commanded at every tick from its engagement (before the outage) to the end: the
+    # loss, the return of aircraft 2 and the camera dropout each cost no tick of its setpoints
+    t_engaged = min(t["t_s"] for t in result.ticks if t["commanded_sysids"] == [1, 2])
+    assert t_engaged < 33.0
+    served = ticks_between(result, t_engaged, 68.0)
+    assert len(served) >= 68.0 - t_engaged - 2
+    assert [t["k"] for t in served if 1 not in t["commanded_sysids"]] == []
+    # the plan for aircraft 1 alone was seeded with L ticks of its window (no warm-up)
+    restarts = [e for e in events if e["what"] == "planner restarted" and e["sysids"] == [1]]
+    assert restarts
+    assert restarts[0]["seeded_ticks"] == L
+    assert not [t for t in ticks_between(result, t_lost, 68.0) if t["status"] == "warming_up"]
+    # aircraft 2 rejoined the plan once it had L ticks of window again, and was commanded to the end
+    rejoined = [e for e in events if e["what"] == "planner restarted" and e["sysids"] == [1, 2]]
+    assert rejoined
+    assert 40.0 < rejoined[-1]["t_s"] <= 40.0 + L + 3.0
+    after = ticks_between(result, rejoined[-1]["t_s"] + 1.0, 68.0)
+    assert all(t["commanded_sysids"] == [1, 2] for t in after)
+    # the dropout: ticks without a detection of their own carried the planner's prediction
+    gap = ticks_between(result, 49.5, 51.0)
+    assert gap
+    assert all(not t["target_measured"] for t in gap)
+    # truth: setpoints reached aircraft 1 through the outage and the dropout; both stayed in GUIDED
+    stamps = [t for s, t in setpoint_stamps(tmp_path / "run.tlog", with_target=True) if s == 1]
+    for t_ms in range(35_000, 52_000, 1000):
+        assert any(t_ms <= t < t_ms + 1000 for t in stamps), t_ms
+    for s in (1, 2):
+        assert modes_between(result, s, t_engaged, 68.0) == {"GUIDED"}
+    assert_common_safety(result)
