@@ -28,7 +28,7 @@ from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
-from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
+from gcs.link import STREAM_MIN_INTERVAL_US, STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
@@ -470,7 +470,8 @@ class Daemon:
         assert self.link is not None
         interval_us = 1e6 / self.config.link.telemetry_rate_hz
         for msg_id in STREAMED_MESSAGE_IDS:
-            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), "stream")
+            interval = max(interval_us, STREAM_MIN_INTERVAL_US.get(msg_id, 0.0))
+            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval), "stream")
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
                 break

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs import frames
+from gcs.airspeed import AirspeedEstimate, AirspeedEstimator
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection
@@ -55,6 +56,13 @@ FloatArray = NDArray[np.float64]
 #: ticks of telemetry averaged into each aircraft's planner altitude before planning starts, when the
 #: altitudes are not configured.
 MIN_HEIGHT_SAMPLES = 10
+#: measured airspeeds are rounded to this [m/s]: while the airspeed is a constant of the compiled
+#: planner problem, every distinct value is a build (about 1.5 min); 0.25 m/s is 1.7 % at 15 m/s.
+AIRSPEED_QUANTUM_MPS = 0.5
+#: a measured orbit replaces a held VFR_HUD-based airspeed when they differ by more than this.
+AIRSPEED_UPGRADE_FRACTION = 0.02
+#: the airspeed planned with while nothing is measured (Table 1) [m/s].
+DEFAULT_AIRSPEED_MPS = 15.0
 
 
 class TickClock:
@@ -253,6 +261,10 @@ class TrackerCore:
         self._last_team: tuple[int, ...] = ()
         #: (k, target East-North [m]) predicted for tick k by the plan of tick k - 1
         self._predicted_target: tuple[int, FloatArray] | None = None
+        #: per aircraft: its airspeed measurement (one sample per tick) and the estimate held for
+        #: the planner (airspeed_for), when planner.airspeeds_mps is not configured
+        self._airspeed_estimators = {s: AirspeedEstimator() for s in self.sysids}
+        self.airspeeds: dict[int, AirspeedEstimate] = {}
 
     # -- origin ----------------------------------------------------------------------------------
     def learn_origin(self, vehicles: Mapping[int, VehicleState]) -> Event | None:
@@ -383,7 +395,7 @@ class TrackerCore:
 
         altitudes = pick(p.altitudes_m, [max(5.0, heights[s]) for s in sysids])
         return TrackingParams(
-            airspeeds_mps=pick(p.airspeeds_mps, [15.0] * len(sysids)),
+            airspeeds_mps=pick(p.airspeeds_mps, [self.airspeed_for(s) for s in sysids]),
             altitudes_m=altitudes,
             roll_bandwidth_per_s=(p.roll_bandwidth_per_s,) * len(sysids),
             max_roll_rad=p.max_roll_rad,
@@ -398,6 +410,65 @@ class TrackerCore:
             future_horizon=p.future_horizon,
             noise=self.noise,
         )
+
+    def airspeed_for(self, sysid: int) -> float:
+        """The airspeed s_j planned with when none is configured: the estimate held for the aircraft
+        (rounded to AIRSPEED_QUANTUM_MPS), else Table 1's 15 m/s [m/s]."""
+        held = self.airspeeds.get(sysid)
+        if held is None:
+            return DEFAULT_AIRSPEED_MPS
+        q = AIRSPEED_QUANTUM_MPS
+        return round(held.airspeed_mps / q) * q if q > 0.0 else held.airspeed_mps
+
+    def _observe_airspeeds(self, vehicles: Mapping[int, VehicleState], sysids: Sequence[int]) -> None:
+        """One sample per tick of each fresh aircraft's ground velocity and VFR_HUD (gcs.airspeed)."""
+        for s in sysids:
+            vs = vehicles.get(s)
+            est = self._airspeed_estimators.get(s)
+            if vs is None or est is None or vs.position is None:
+                continue
+            est.observe_ground_velocity(vs.position.v_east_mps, vs.position.v_north_mps)
+            if vs.vfr_hud is not None:
+                est.observe_vfr_hud(vs.vfr_hud.airspeed_mps, vs.position.alt_m)
+
+    def _hold_airspeeds(self, team: Sequence[int]) -> list[Event]:
+        """When the planner's airspeeds are fixed: the first estimate of an aircraft is taken when it
+        first enters a plan (measured during the warm-up, from VFR_HUD or a loiter orbit) and held
+        for the run, so the planner does not change every tick; a held VFR_HUD value is replaced once
+        by an orbit fit that differs by more than AIRSPEED_UPGRADE_FRACTION (a new session, seeded
+        from the window: no warm-up). Configured airspeeds always win."""
+        if self.config.planner.airspeeds_mps:
+            return []
+        events = []
+        for s in team:
+            estimator = self._airspeed_estimators.get(s)
+            new = None if estimator is None else estimator.estimate()
+            held = self.airspeeds.get(s)
+            if new is None:
+                continue
+            upgrade = (
+                held is not None
+                and held.method != "orbit"
+                and new.method == "orbit"
+                and abs(new.airspeed_mps - held.airspeed_mps) > AIRSPEED_UPGRADE_FRACTION * held.airspeed_mps
+            )
+            if held is None or upgrade:
+                self.airspeeds[s] = new
+                events.append(
+                    Event(
+                        "info",
+                        "airspeed measured: held for the planner",
+                        {
+                            "sysid": s,
+                            "airspeed_mps": new.airspeed_mps,
+                            "planned_mps": self.airspeed_for(s),
+                            "method": new.method,
+                            "wind_en_mps": new.wind_en_mps,
+                            "previous_mps": None if held is None else held.airspeed_mps,
+                        },
+                    )
+                )
+        return events
 
     def _altitude_estimate(self, sysid: int) -> float:
         """The planner altitude h_j of an aircraft when none is configured: the mean height above the
@@ -532,6 +603,7 @@ class TrackerCore:
             tick.target_measured = False
             target = self.gap_fill_target(k, target)
         # the measurement of every fresh aircraft goes into the window, planned or not
+        self._observe_airspeeds(vehicles, [s for s in self.sysids if ready[s]])
         entry = self._window_entry(k, [s for s in self.sysids if ready[s]], vehicles, target, tick)
         active = tuple(s for s in self.sysids if ready[s] and self.authority[s] is not Authority.OVERRIDDEN)
         if self.phase is Phase.ENGAGED and len(active) < len(self.sysids):
@@ -551,8 +623,14 @@ class TrackerCore:
             if not active:
                 return tick
         team, history = self._choose_team(active, k)
+        events.extend(self._hold_airspeeds(team))
         session = self.session
-        if session is None or session.sysids != team or k != session.last_k + 1:
+        if (
+            session is None
+            or session.sysids != team
+            or k != session.last_k + 1
+            or self._airspeeds_changed(session)
+        ):
             heights = {s: self._altitude_estimate(s) for s in team}
             spec = PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options)
             if session is not None or history:
@@ -590,6 +668,12 @@ class TrackerCore:
         session.last_k = k
         session.fed += 1
         return tick
+
+    def _airspeeds_changed(self, session: _Session) -> bool:
+        planned = session.spec.params.airspeeds_mps
+        return tuple(planned) != tuple(
+            self._params_for(session.sysids, dict.fromkeys(session.sysids, 40.0)).airspeeds_mps
+        )
 
     def gap_fill_target(self, k: int, held_en_m: FloatArray) -> FloatArray:
         """The target output y_g for a tick without a detection of its own: the plan of tick k - 1

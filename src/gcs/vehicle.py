@@ -24,6 +24,7 @@ __all__ = [
     "Heartbeat",
     "Home",
     "VehicleState",
+    "VfrHud",
     "reduce",
 ]
 
@@ -75,6 +76,17 @@ class GlobalPosition:
 
 
 @dataclass(frozen=True, slots=True)
+class VfrHud:
+    """VFR_HUD: airspeed (ArduPilot: equivalent airspeed) and ground speed [m/s], altitude AMSL [m],
+    received at wall time ``received_s`` (the message carries no vehicle time)."""
+
+    airspeed_mps: float
+    groundspeed_mps: float
+    alt_m: float
+    received_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class Home:
     """HOME_POSITION: WGS-84 [deg], altitude AMSL [m]."""
 
@@ -95,6 +107,7 @@ class VehicleState:
     home: Home | None = None
     camera_heard_s: float = -math.inf
     detection: Detection | None = None
+    vfr_hud: VfrHud | None = None
     rejected: int = 0
     last_rejection: str = ""
 
@@ -182,6 +195,11 @@ def reduce(state: VehicleState, msg: MavlinkMessage, now_s: float) -> VehicleSta
             now_s,
         )
         return dataclasses.replace(heard, position=pos)
+    if kind == "VFR_HUD":
+        air, ground, alt = float(msg.airspeed), float(msg.groundspeed), float(msg.alt)
+        if not _finite(air, ground, alt) or not (0.0 <= air <= 150.0 and 0.0 <= ground <= 150.0):
+            return _reject(heard, "VFR_HUD with non-finite or out-of-range speeds")
+        return dataclasses.replace(heard, vfr_hud=VfrHud(air, ground, alt, now_s))
     if kind == "HOME_POSITION":
         lat, lon, alt = msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):

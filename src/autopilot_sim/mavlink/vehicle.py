@@ -6,6 +6,7 @@ It never touches a socket or a clock; the world (``autopilot_sim.world``) owns t
 
 Wire behaviour (ArduPlane SITL-like unless the PX4 profile is chosen; see docs/INTERFACES.md):
 
+* VFR_HUD's airspeed is equivalent airspeed (ISA density at the aircraft's altitude), as ArduPilot's.
 * streams: HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, GPS_RAW_INT 2 Hz, ATTITUDE 10 Hz, GLOBAL_POSITION_INT
   10 Hz, VFR_HUD 4 Hz, EXTENDED_SYS_STATE 1 Hz, SYSTEM_TIME off until requested; changed per message
   with MAV_CMD_SET_MESSAGE_INTERVAL (511; -1 disables, 0 restores the default) or per group with
@@ -55,6 +56,16 @@ __all__ = [
 ]
 
 _log = logging.getLogger("autopilot_sim.mavlink")
+
+
+def equivalent_airspeed_factor(altitude_amsl_m: float) -> float:
+    """EAS / TAS = sqrt(rho(h) / rho_0) in the ISA troposphere: VFR_HUD's airspeed is ArduPilot's
+    equivalent airspeed (airspeed sensor or AHRS EAS estimate), while the airframe flies its true
+    airspeed (ArduPlane SITL's real air is warmer than ISA: its ground speed is 6 % above VFR_HUD's
+    airspeed at 584 m, ISA alone gives 3 %)."""
+    h = min(max(altitude_amsl_m, -500.0), 11_000.0)
+    temperature_ratio = 1.0 - 0.0065 * h / 288.15
+    return math.sqrt(temperature_ratio ** (9.80665 / (287.05 * 0.0065) - 1.0))
 
 AUTOPILOT_COMPONENT = 1
 CAMERA_COMPONENT = dialect.MAV_COMP_ID_CAMERA  # 100
@@ -700,12 +711,13 @@ class AircraftEndpoint:
                 12,
             )
         if msg_id == ID_VFR_HUD:
+            alt_amsl = self.geodetic.origin.alt_m - pose.down_m
             return _M.MAVLink_vfr_hud_message(
-                state.airspeed_mps,
+                state.airspeed_mps * equivalent_airspeed_factor(alt_amsl),
                 state.groundspeed_mps,
                 round(math.degrees(pose.yaw_rad)) % 360,
                 max(0, min(100, round(state.throttle * 100.0))),
-                self.geodetic.origin.alt_m - pose.down_m,
+                alt_amsl,
                 -state.v_down_mps,
             )
         raise KeyError(msg_id)
