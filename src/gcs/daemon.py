@@ -26,7 +26,7 @@ from typing import Any
 
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection
+from gcs.detections import Detection, detection_due
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAM_MIN_INTERVAL_US, STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
@@ -111,6 +111,8 @@ class Daemon:
         self._meta_written = False
         self._early_events: list[dict[str, Any]] = []
         self.ticks_dropped = 0
+        #: ticks that waited detection_wait_s for a due detection that did not come
+        self.detection_waits_timed_out = 0
         self.events: list[dict[str, Any]] = []
         self.tick_records: list[dict[str, Any]] = []
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
@@ -154,6 +156,7 @@ class Daemon:
             "vehicle_rejected": {s: v.rejected for s, v in self.vehicles.items()},
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
             "ticks_dropped": self.ticks_dropped,
+            "detection_waits_timed_out": self.detection_waits_timed_out,
             "setpoints_sent": self.setpoints_sent,
             "clock": {
                 "offsets_ms": self.clocks.offsets(),
@@ -527,19 +530,23 @@ class Daemon:
 
     # -- ticks -----------------------------------------------------------------------------------
     async def _wait_detections(self, t_ms: int) -> None:
-        """Let the detections of the tick's instant arrive (they follow their aircraft's telemetry)."""
+        """Let the detections due at the tick's instant arrive (a camera sampling at the telemetry
+        instants sends them right after its aircraft's telemetry; see gcs.detections.detection_due):
+        a free-running camera whose next detection is not due is not waited for."""
         wait_s = self.config.engagement.detection_wait_s
         deadline = time.monotonic() + wait_s
-        period = self.clock.period_ms
         while True:
             expecting = []
             for s, vs in self.vehicles.items():
                 det = vs.detection
                 det_ms = None if det is None else self.clocks.to_reference(s, det.time_boot_ms)
-                if det_ms is not None and t_ms - period - 1 <= det_ms < t_ms:
+                due = det_ms is not None and detection_due(det_ms, vs.detection_interval_ms, t_ms)
+                if due and det_ms is not None and det_ms < t_ms:
                     expecting.append(s)
             remaining = deadline - time.monotonic()
             if not expecting or remaining <= 0.0:
+                if expecting:
+                    self.detection_waits_timed_out += 1
                 return
             self._detection_arrived.clear()
             try:

@@ -15,7 +15,18 @@ from numpy.typing import NDArray
 
 from mavlink_io import MavlinkMessage, dialect
 
-__all__ = ["DETECTION_SCHEMA_VERSION", "Detection", "detection_from_geo_status", "detection_from_mqtt"]
+__all__ = [
+    "DETECTION_SCHEMA_VERSION",
+    "DUE_FRACTION",
+    "Detection",
+    "detection_due",
+    "detection_from_geo_status",
+    "detection_from_mqtt",
+]
+
+#: a camera's next detection is "due" at a tick when it is expected no later than this fraction of
+#: its interval after the tick's instant (detection_due).
+DUE_FRACTION = 0.2
 
 #: version of the MQTT detections schema accepted (the ``"v"`` key; absent means 1).
 DETECTION_SCHEMA_VERSION = 1
@@ -32,7 +43,8 @@ class Detection:
         lat_deg, lon_deg: geolocated target position, WGS-84 [deg].
         alt_m: altitude of the ground plane at the target, AMSL [m] (NaN: unknown, use the origin's).
         time_boot_ms: vehicle time of the detection [ms], on its aircraft's own boot clock (for
-            MAVLink: the aircraft's latest telemetry; MQTT senders use that aircraft's clock too);
+            MAVLink, whose message carries no time: its arrival on that clock, see
+            :func:`gcs.vehicle.reduce`; MQTT senders use that aircraft's clock too);
             :meth:`gcs.tracker.TrackerCore.prepare_tick` maps it onto the reference timeline.
         slant_range_m: camera-to-target distance [m] (NaN: unknown).
         cov_en_m2: the sender's own East-North covariance [m^2] (MQTT only), else None.
@@ -53,8 +65,24 @@ def _valid_latlon(lat: float, lon: float) -> bool:
     return math.isfinite(lat) and math.isfinite(lon) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0
 
 
+def detection_due(last_ms: int | None, interval_ms: int | None, tick_ms: int) -> bool:
+    """Whether a camera whose latest detection is stamped ``last_ms`` and which reports every
+    ``interval_ms`` has its next detection due by the tick at ``tick_ms`` (all on one timeline, ms):
+    expected no later than DUE_FRACTION of an interval after the tick, and the latest one not older
+    than an interval plus that margin (a silent camera is not waited for).
+
+    A camera that samples at the telemetry instants (the bundled emulator) is due at every tick
+    whose instant it samples; a free-running one (a companion computer, the SITL payload) only when
+    its next detection happens to fall at the tick, so the tick does not wait for nothing."""
+    if last_ms is None or interval_ms is None or interval_ms <= 0:
+        return False
+    margin = DUE_FRACTION * interval_ms
+    return last_ms + interval_ms <= tick_ms + margin and tick_ms - last_ms <= interval_ms + margin
+
+
 def detection_from_geo_status(msg: MavlinkMessage, sysid: int, stamp_ms: int | None) -> Detection | str:
-    """A Detection from CAMERA_TRACKING_GEO_STATUS, stamped with the aircraft's latest telemetry time.
+    """A Detection from CAMERA_TRACKING_GEO_STATUS, stamped ``stamp_ms`` (its arrival on the
+    aircraft's clock, see gcs.vehicle.reduce).
 
     Returns a reason string when the message is not an active, finite geolocation.
     """

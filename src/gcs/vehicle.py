@@ -31,6 +31,11 @@ __all__ = [
 CAMERA_COMPONENT = dialect.MAV_COMP_ID_CAMERA
 #: a time_boot_ms decrease larger than this is a reboot, not a reordered packet [ms].
 REBOOT_JUMP_MS = 10_000
+#: a detection's arrival is placed at most this long after its aircraft's latest telemetry [ms].
+MAX_ARRIVAL_EXTRAPOLATION_MS = 1_000
+#: a detection arriving within this wall time of its aircraft's latest telemetry is taken as sampled
+#: at that telemetry's instant [ms] (arrival_time_ms).
+SAME_INSTANT_MS = 25
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +112,8 @@ class VehicleState:
     home: Home | None = None
     camera_heard_s: float = -math.inf
     detection: Detection | None = None
+    #: vehicle time between its last two detections [ms] (the camera's period), None until known
+    detection_interval_ms: int | None = None
     vfr_hud: VfrHud | None = None
     rejected: int = 0
     last_rejection: str = ""
@@ -137,6 +144,25 @@ def _reject(state: VehicleState, reason: str) -> VehicleState:
     return dataclasses.replace(state, rejected=state.rejected + 1, last_rejection=reason)
 
 
+def arrival_time_ms(state: VehicleState, now_s: float) -> int | None:
+    """``now_s`` (wall) on the aircraft's clock: its latest telemetry time plus the wall time since
+    that telemetry arrived (at most MAX_ARRIVAL_EXTRAPOLATION_MS), or that telemetry's time itself
+    when less than SAME_INSTANT_MS has passed: a camera that samples with the telemetry (the bundled
+    emulator: one world step, sent right after GLOBAL_POSITION_INT) is then stamped exactly even
+    when the receiver reads the burst late, and a free-running one (a companion computer, the SITL
+    payload) within 25 ms (19 cm of a 7.5 m/s target). Beyond that, exact for a vehicle clock
+    running at wall rate; with a faster one (lockstep, SITL speed-up) the error stays below one
+    telemetry period, the bound of the latest-telemetry stamp this replaces, which made every
+    detection arriving between two telemetry messages look up to a period older than it is (and the
+    tick wait for one that was not due)."""
+    fields = [f for f in (state.attitude, state.position) if f is not None]
+    if not fields:
+        return None
+    latest = max(fields, key=lambda f: f.time_boot_ms)
+    elapsed_ms = min(max(0.0, (now_s - latest.received_s) * 1000.0), MAX_ARRIVAL_EXTRAPOLATION_MS)
+    return latest.time_boot_ms + (0 if elapsed_ms < SAME_INSTANT_MS else round(elapsed_ms))
+
+
 def _newer(old_ms: int | None, new_ms: int) -> bool:
     return old_ms is None or new_ms >= old_ms or old_ms - new_ms > REBOOT_JUMP_MS
 
@@ -149,10 +175,14 @@ def reduce(state: VehicleState, msg: MavlinkMessage, now_s: float) -> VehicleSta
     if component == CAMERA_COMPONENT:
         heard = dataclasses.replace(heard, camera_heard_s=now_s)
         if kind == "CAMERA_TRACKING_GEO_STATUS":
-            det = detection_from_geo_status(msg, state.sysid, state.time_boot_ms)
+            det = detection_from_geo_status(msg, state.sysid, arrival_time_ms(state, now_s))
             if isinstance(det, str):
                 return _reject(heard, det) if det != "camera not tracking" else heard
-            return dataclasses.replace(heard, detection=det)
+            interval = state.detection_interval_ms
+            if state.detection is not None:
+                step = det.time_boot_ms - state.detection.time_boot_ms
+                interval = step if 0 < step <= REBOOT_JUMP_MS else interval
+            return dataclasses.replace(heard, detection=det, detection_interval_ms=interval)
         return heard
     if component != 1:
         return heard
