@@ -24,6 +24,12 @@ ArduPlane profile (facts read from ArduPilot's ``ArduPlane/GCS_MAVLink_Plane.cpp
   navigation runs: a loiter about the guided waypoint, which on entering GUIDED is the current
   location (including altitude), at WP_LOITER_RAD. A forced yaw is recorded by ArduPlane but never
   used by fixed-wing GUIDED, and likewise ignored here.
+* MAV_CMD_DO_REPOSITION (COMMAND_INT, ``handle_command_int_do_reposition``): in GUIDED (or with the
+  CHANGE_MODE flag, which first enters GUIDED) the guided waypoint moves to the given point: the
+  loiter centre and its altitude; param3 > 0 sets the loiter radius, param4 != 0 counter-clockwise.
+  GUIDED is not re-entered (``set_mode`` to the current mode is a no-op), so the forced axes and
+  their 3 s hold are untouched: a roll-only SET_ATTITUDE_TARGET override keeps flying, and the
+  aircraft loiters about the new point once it stops. Outside GUIDED without the flag: FAILED.
 * CIRCLE banks at a fixed ROLL_LIMIT / 3 (no centre, no GPS), holding altitude. LOITER circles the
   current location (clockwise, WP_LOITER_RAD) at the current altitude. RTL flies to home and circles
   it at RTL_RADIUS (or WP_LOITER_RAD when 0) at ALT_HOLD_RTL (cm; -1 keeps the current altitude).
@@ -350,6 +356,17 @@ class ModeLogic:
         elif new is PlaneMode.CIRCLE:
             self._circle_altitude_m = state.altitude_m
         self._plane_mode = new
+        return True
+
+    def reposition_guided(
+        self, north_m: float, east_m: float, altitude_m: float, radius_m: float | None, clockwise: bool
+    ) -> bool:
+        """ArduPlane DO_REPOSITION in GUIDED: the guided loiter moves to the point (forced axes kept).
+        Returns False (nothing changed) outside GUIDED or for the PX4 profile."""
+        if self.profile is not Profile.ARDUPILOT or self._plane_mode is not PlaneMode.GUIDED:
+            return False
+        radius = radius_m if radius_m is not None and radius_m > 0.0 else self._orbit.radius_m
+        self._orbit = Orbit(north_m, east_m, radius, clockwise, altitude_m)
         return True
 
     def set_px4_mode(self, main: int, sub: int, state: AircraftState, now_s: float) -> bool:

@@ -33,7 +33,7 @@ from gcs.mqtt import MqttBridge
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
 from gcs.safety import Authority, safe_roll_command
-from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
+from gcs.setpoints import SetpointStreamer, attitude_setpoint, guided_reposition, target_acceleration_setpoint
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
 from mavlink_io import (
@@ -113,6 +113,9 @@ class Daemon:
         self.ticks_dropped = 0
         #: ticks that waited detection_wait_s for a due detection that did not come
         self.detection_waits_timed_out = 0
+        #: aircraft with a DO_REPOSITION in flight, and the repositions accepted / not
+        self._repositioning: set[int] = set()
+        self.repositions = {"accepted": 0, "failed": 0}
         self.events: list[dict[str, Any]] = []
         self.tick_records: list[dict[str, Any]] = []
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
@@ -157,6 +160,7 @@ class Daemon:
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
             "ticks_dropped": self.ticks_dropped,
             "detection_waits_timed_out": self.detection_waits_timed_out,
+            "repositions": dict(self.repositions),
             "setpoints_sent": self.setpoints_sent,
             "clock": {
                 "offsets_ms": self.clocks.offsets(),
@@ -597,6 +601,10 @@ class Daemon:
                 latency = time.monotonic() - trigger_wall
         for s in actions.mode_requests:
             self._spawn(self._take_control(s), f"take-control-{s}")
+        for s, point in actions.loiter_points.items():
+            if s not in self._repositioning:
+                self._repositioning.add(s)
+                self._spawn(self._reposition(s, point), f"reposition-{s}")
         self._evasive(actions, t_ms)
         record = actions.record
         record["latency_s"] = latency
@@ -737,6 +745,22 @@ class Daemon:
             self._event(self.core.mode_request_done(sysid, confirmed))
             if not confirmed:
                 self.streamer.stop(sysid)
+
+    async def _reposition(self, sysid: int, point: tuple[float, float, float]) -> None:
+        """Move the aircraft's guided loiter point (TrackerCore.guided_loiter_points): one COMMAND_INT
+        per tick, not retried (the next tick sends a fresher point), only while it may be commanded."""
+        try:
+            if self.link is None or not self._may_command(sysid):
+                return
+            msg = guided_reposition(sysid, *point)
+            try:
+                await self.link.command_int(msg, timeout_s=self.config.link.command_timeout_s, retries=0)
+                self.repositions["accepted"] += 1
+            except CommandError as exc:
+                self.repositions["failed"] += 1
+                log.debug("system %d: DO_REPOSITION failed: %s", sysid, exc)
+        finally:
+            self._repositioning.discard(sysid)
 
     async def _prestream_wait(self, sysid: int, duration_s: float) -> None:
         """Let the pre-stream run ``duration_s`` of the aircraft's own time (PX4 judges the stream on

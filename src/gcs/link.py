@@ -257,6 +257,39 @@ class MavlinkLink:
                 f"system {sysid}: no COMMAND_ACK for command {command} after {retries + 1} tries"
             )
 
+    async def command_int(
+        self, msg: MavlinkMessage, *, timeout_s: float = 0.5, retries: int = 0
+    ) -> MavlinkMessage:
+        """Send a COMMAND_INT (``msg``, addressed) and await its COMMAND_ACK; the same message is sent
+        again on a timeout (COMMAND_INT has no confirmation field). Raises like :meth:`command_long`."""
+        sysid, command = int(msg.target_system), int(msg.command)
+        lock = self._locks.setdefault(sysid, asyncio.Lock())
+        async with lock:  # one command in flight per vehicle
+            loop = asyncio.get_running_loop()
+            for attempt in range(retries + 1):
+                fut: asyncio.Future[MavlinkMessage] = loop.create_future()
+                self._acks[(sysid, command)] = fut
+                self.stats.commands_sent += 1
+                if attempt:
+                    self.stats.command_retries += 1
+                self.send(msg, sysid)
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        ack = await fut
+                except TimeoutError:
+                    continue
+                finally:
+                    self._acks.pop((sysid, command), None)
+                if ack.result != dialect.MAV_RESULT_ACCEPTED:
+                    raise CommandRejectedError(
+                        f"system {sysid} rejected command {command} with result {ack.result}", int(ack.result)
+                    )
+                return ack
+            self.stats.command_timeouts += 1
+            raise CommandTimeoutError(
+                f"system {sysid}: no COMMAND_ACK for command {command} after {retries + 1} tries"
+            )
+
     async def request_streams(self, sysid: int, rate_hz: float, *, timeout_s: float, retries: int) -> None:
         """SET_MESSAGE_INTERVAL for the telemetry we use and a REQUEST_MESSAGE of HOME_POSITION."""
         interval_us = 1e6 / rate_hz

@@ -27,6 +27,7 @@ __all__ = [
     "AutopilotProfile",
     "SetpointStreamer",
     "attitude_setpoint",
+    "guided_reposition",
     "profile_named",
     "target_acceleration_setpoint",
 ]
@@ -37,6 +38,32 @@ ARDUPILOT_ROLL_ONLY_TYPE_MASK = 0b11000110
 PX4_ATTITUDE_THRUST_TYPE_MASK = 0b00000111
 #: SET_POSITION_TARGET_LOCAL_NED: ignore position, velocity, yaw, yaw rate: acceleration only.
 EVASIVE_ACCEL_TYPE_MASK = 0b110000111111
+
+
+def guided_reposition(sysid: int, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> MavlinkMessage:
+    """MAV_CMD_DO_REPOSITION as COMMAND_INT: move ArduPlane's guided loiter point (its own navigation
+    when no axis is forced) to a WGS-84 point at an altitude AMSL (MAV_FRAME_GLOBAL).
+
+    ArduPlane (GCS_MAVLink_Plane.cpp ``handle_command_int_do_reposition``) accepts it in GUIDED
+    only unless param2 asks for a mode change (0 here: an operator's mode is never undone by it),
+    does not re-enter GUIDED (so a roll-only SET_ATTITUDE_TARGET override and its 3 s hold go on),
+    and loads the point as the guided waypoint: the loiter centre, and the altitude TECS holds.
+    param3 0 keeps the loiter radius, param4 0 loiters clockwise (its default direction)."""
+    return dialect.MAVLink_command_int_message(
+        sysid,
+        1,
+        dialect.MAV_FRAME_GLOBAL,
+        dialect.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1.0,  # ground speed: default
+        0.0,  # flags: no mode change
+        0.0,  # loiter radius: unchanged
+        0.0,  # clockwise
+        round(lat_deg * 1e7),
+        round(lon_deg * 1e7),
+        float(alt_amsl_m),
+    )
 
 
 @dataclass(frozen=True, slots=True)

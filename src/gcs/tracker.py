@@ -214,6 +214,9 @@ class TickActions:
     evasive_accel_ned: tuple[float, float] | None = None
     events: list[Event] = field(default_factory=list)
     record: dict[str, Any] = field(default_factory=dict)
+    #: ArduPilot: the guided loiter point (lat [deg], lon [deg], alt AMSL [m]) of each commanded
+    #: aircraft, on the target estimate (guided_loiter_points)
+    loiter_points: dict[int, tuple[float, float, float]] = field(default_factory=dict)
 
 
 class TrackerCore:
@@ -261,6 +264,8 @@ class TrackerCore:
         self._last_team: tuple[int, ...] = ()
         #: (k, target East-North [m]) predicted for tick k by the plan of tick k - 1
         self._predicted_target: tuple[int, FloatArray] | None = None
+        #: per aircraft commanded in GUIDED: the altitude AMSL its guided loiter point holds [m]
+        self._guided_alt_m: dict[int, float] = {}
         #: per aircraft: its airspeed measurement (one sample per tick) and the estimate held for
         #: the planner (airspeed_for), when planner.airspeeds_mps is not configured
         self._airspeed_estimators = {s: AirspeedEstimator() for s in self.sysids}
@@ -735,6 +740,7 @@ class TrackerCore:
         heading branch are dropped, and the planner session it was in ends, so that nothing is stitched
         across the reboot; the others are re-planned at the next tick from their own window."""
         self.window.drop_aircraft(sysid)
+        self._guided_alt_m.pop(sysid, None)
         self._psi_prev.pop(sysid, None)
         self._applied.pop(sysid, None)
         self._last_team = tuple(s for s in self._last_team if s != sysid)
@@ -806,8 +812,43 @@ class TrackerCore:
             | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
         )
         self._predicted_target = self._predict_target(tick, result)
+        actions.loiter_points = self.guided_loiter_points(tick, result, actions, vehicles)
         actions.record = self._record(tick, result, actions)
         return actions
+
+    def guided_loiter_points(
+        self,
+        tick: TickInput,
+        result: PlanResult | None,
+        actions: TickActions,
+        vehicles: Mapping[int, VehicleState],
+    ) -> dict[int, tuple[float, float, float]]:
+        """Where each commanded ArduPilot aircraft's own GUIDED navigation should loiter (DO_REPOSITION,
+        once per tick while it is commanded): on the target estimate x_hat_{k|k} (else the fused
+        measurement), at the altitude the aircraft held when first commanded in this engagement. So
+        when commanding stops (stale detections, disengagement, a daemon stop) its fallback loiter
+        after ArduPlane's 3 s hold is centred on the last known target, not where GUIDED was entered."""
+        for s in [s for s in self._guided_alt_m if self.authority.get(s) is not Authority.CONTROLLED]:
+            del self._guided_alt_m[s]  # released, overridden or disengaged: re-captured next time
+        if self.profile.name != "ardupilot" or self.frame is None or not actions.commands_mav_rad:
+            return {}
+        n = len(tick.sysids)
+        est = None if result is None else result.state_estimate
+        if est is not None and len(est) >= 4 * n + 2 and np.all(np.isfinite(est[4 * n : 4 * n + 2])):
+            east, north = float(est[4 * n]), float(est[4 * n + 1])
+        elif tick.fused_en_m is not None:
+            east, north = float(tick.fused_en_m[0]), float(tick.fused_en_m[1])
+        else:
+            return {}
+        lat, lon, _ = self.frame.geodetic_from_enu(east, north, 0.0)
+        points = {}
+        for s in actions.commands_mav_rad:
+            vs = vehicles.get(s)
+            if s not in self._guided_alt_m and vs is not None and vs.position is not None:
+                self._guided_alt_m[s] = vs.position.alt_m
+            if s in self._guided_alt_m:
+                points[s] = (lat, lon, self._guided_alt_m[s])
+        return points
 
     def _predict_target(self, tick: TickInput, result: PlanResult | None) -> tuple[int, FloatArray] | None:
         """The target position at tick k + 1 from the estimate x_hat_{k|k} (position + T_s velocity)."""

@@ -5,6 +5,7 @@ window kept, gcs.window). Assertions use the run log, the .tlog and the emulator
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -67,4 +68,49 @@ async def test_lost_aircraft_and_detection_dropout_cost_no_warm_up(tmp_path: Pat
         assert any(t_ms <= t < t_ms + 1000 for t in stamps), t_ms
     for s in (1, 2):
         assert modes_between(result, s, t_engaged, 68.0) == {"GUIDED"}
+    assert_common_safety(result)
+
+
+async def test_fallback_loiter_is_centred_on_the_last_target_estimate(tmp_path: Path) -> None:
+    # detections stop for good at 55 s: commanding stops (stale detections) and, after ArduPlane's
+    # 3 s hold, each aircraft's own GUIDED loiter takes over: centred where DO_REPOSITION last put
+    # it (the target estimate), not where GUIDED was entered (~175 m behind, the target drives East)
+    rig = Rig(
+        tmp_path,
+        duration_s=90.0,
+        relay=True,
+        drop=message_dropout(ID_CAMERA_TRACKING_GEO_STATUS, 55_000, 10**9),
+        lockstep_timeout_s=0.3,
+    )
+    result = await rig.run()
+    dump(result)
+    stats = result.events[-1]["stats"]
+    assert stats["repositions"]["accepted"] >= 40
+    for slot in result.emulator.world.slots:
+        assert slot.endpoint.stats.repositions >= 20
+    ticks = [t for t in result.ticks if t["commanded_sysids"] == [1, 2]]
+    assert ticks
+    last = ticks[-1]
+    assert 53.0 <= last["t_s"] <= 58.0
+    target_e, target_n = last["target_estimate_en_m"]
+    confirmed = [e for e in result.events if e["what"] == "control mode confirmed by HEARTBEAT"]
+    t_guided = max(e["t_s"] for e in confirmed)
+    for s in (1, 2):
+        track = [r for r in result.truth_aircraft(s) if 65.0 <= r["t_s"] < 90.0]  # one full orbit
+        centre_e = sum(r["east_m"] for r in track) / len(track)
+        centre_n = sum(r["north_m"] for r in track) / len(track)
+        assert math.hypot(centre_e - target_e, centre_n - target_n) < 25.0, (s, centre_e, target_e)
+        entered = min(result.truth_aircraft(s), key=lambda r: abs(r["t_s"] - t_guided))
+        assert abs(entered["east_m"] - centre_e) > 100.0
+        assert modes_between(result, s, t_guided + 1.0, 90.0) == {"GUIDED"}
+    # the repositions did not disturb the roll override: while commanded, the truth roll followed
+    # each command (0.9 s later) as closely as without them
+    rolls = {round(r["t_s"], 1): r["roll_rad"] for r in result.truth_aircraft(1)}
+    diffs = [
+        abs(rolls[round(t["t_s"] + 0.9, 1)] - t["roll_cmd_mav_rad"][0])
+        for t in ticks
+        if 30.0 <= t["t_s"] < 52.0 and round(t["t_s"] + 0.9, 1) in rolls
+    ]
+    assert len(diffs) >= 15
+    assert max(diffs) < math.radians(10.0)
     assert_common_safety(result)

@@ -191,3 +191,46 @@ def test_window_history_rules() -> None:
     assert not w.history((2,), 10, 8)
     w.record(entry(3))  # a restarted tick count never mixes with the old one
     assert len(w) == 1
+
+
+def test_guided_loiter_point_follows_the_target_estimate_at_the_held_altitude() -> None:
+    from gcs.safety import Authority
+    from gcs.tracker import Phase
+    from planner import PlanResult
+
+    c, scene = core(), Scene()
+    c.phase = Phase.ENGAGED
+    c.authority = {1: Authority.CONTROLLED, 2: Authority.CONTROLLED}
+    points = []
+    for k in range(3):
+        vehicles = scene.vehicles(k)
+        tick = c.prepare_tick(k, k * 1000, vehicles, 1000.0 + k)
+        est = np.concatenate([np.array(tick.uav_states).reshape(-1), [5.0 * k + 3.0, -4.0, 5.0, 0.0]])
+        result = PlanResult(PlanStatus.CONVERGED, np.array([0.1, -0.1]), state_estimate=est)
+        if k == 2:  # the aircraft climbed 6 m meanwhile: the point keeps the altitude first held
+            vehicles = {s: dataclasses_replace_alt(v, 6.0) for s, v in vehicles.items()}
+        actions = c.finish_tick(tick, result, vehicles, 1000.0 + k)
+        assert set(actions.commands_mav_rad) == {1, 2}
+        points.append(actions.loiter_points)
+    for k, pts in enumerate(points):
+        for s in (1, 2):
+            lat, lon, alt = pts[s]
+            e, n, _ = scene.frame.enu_from_geodetic(lat, lon, 0.0)
+            assert e == pytest.approx(5.0 * k + 3.0, abs=0.01)  # the estimate, not the measurement
+            assert n == pytest.approx(-4.0, abs=0.01)
+            assert alt == pytest.approx(ORIGIN[2] + 35.0 + 5.0 * s, abs=0.01)
+    # an aircraft no longer controlled gets no point (and its altitude is captured afresh later)
+    c.authority[2] = Authority.OVERRIDDEN
+    tick = c.prepare_tick(3, 3000, scene.vehicles(3), 1003.0)
+    est = np.concatenate([np.array(tick.uav_states).reshape(-1), [18.0, -4.0, 5.0, 0.0]])
+    actions = c.finish_tick(tick, PlanResult(PlanStatus.CONVERGED, np.array([0.1]), state_estimate=est),
+                            scene.vehicles(3), 1003.0)
+    assert set(actions.loiter_points) == {1}
+
+
+def dataclasses_replace_alt(vs: VehicleState, climb_m: float) -> VehicleState:
+    import dataclasses
+
+    assert vs.position is not None
+    climbed = dataclasses.replace(vs.position, alt_m=vs.position.alt_m + climb_m)
+    return dataclasses.replace(vs, position=climbed)

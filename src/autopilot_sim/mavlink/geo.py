@@ -74,6 +74,13 @@ class LocalGeodetic:
         self.origin = origin
         self._coef = _fit(origin)
 
+    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """Local NED [m] of a WGS-84 point (alt AMSL [m]); pymap3d's exact transform (commands, not
+        telemetry: rare enough)."""
+        o = self.origin
+        n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, o.lat_deg, o.lon_deg, o.alt_m)
+        return float(n), float(e), float(d)
+
     def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """WGS-84 (lat [deg], lon [deg], alt AMSL [m]) of a local NED point."""
         o = self.origin

@@ -21,7 +21,8 @@ Wire behaviour (ArduPlane SITL-like unless the PX4 profile is chosen; see docs/I
 * commands (COMMAND_LONG and COMMAND_INT) are all answered with COMMAND_ACK: ARM_DISARM,
   DO_SET_MODE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE (AUTOPILOT_VERSION,
   HOME_POSITION, PROTOCOL_VERSION, any stream), REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION,
-  REQUEST_PROTOCOL_VERSION, NAV_RETURN_TO_LAUNCH; anything else MAV_RESULT_UNSUPPORTED.
+  REQUEST_PROTOCOL_VERSION, NAV_RETURN_TO_LAUNCH, DO_REPOSITION (COMMAND_INT only, as ArduPlane);
+  anything else MAV_RESULT_UNSUPPORTED.
 * parameters: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (PARAM_VALUE echo).
 * missions: MISSION_REQUEST_LIST of any type is answered with MISSION_COUNT 0.
 * SET_ATTITUDE_TARGET: see :mod:`autopilot_sim.modes` (GUIDED only for ArduPlane; no ACK).
@@ -164,6 +165,7 @@ class EndpointStats:
     commands_unsupported: int = 0
     param_sets_refused: int = 0
     handler_errors: int = 0
+    repositions: int = 0
 
 
 def _finite(*values: float) -> bool:
@@ -375,7 +377,10 @@ class AircraftEndpoint:
         else:
             p += [float(msg.x), float(msg.y), float(msg.z)]
         out: list[Outgoing] = []
-        result = self._run_command(cmd, p, now_us, state, out)
+        if cmd == _M.MAV_CMD_DO_REPOSITION and msg.get_type() == "COMMAND_INT":
+            result = self._do_reposition(msg, now_us, state)
+        else:
+            result = self._run_command(cmd, p, now_us, state, out)
         if result == _UNSUPPORTED:
             self.stats.commands_unsupported += 1
         return [self._ack(msg, cmd, result), *out]
@@ -438,6 +443,37 @@ class AircraftEndpoint:
             extra.append((AUTOPILOT_COMPONENT, m))
             return _ACCEPTED
         return _UNSUPPORTED
+
+    def _do_reposition(self, msg: MavlinkMessage, now_us: int, state: AircraftState) -> int:
+        """MAV_CMD_DO_REPOSITION as COMMAND_INT (see :mod:`autopilot_sim.modes`): lat/lon in degE7,
+        altitude by frame (GLOBAL: AMSL; GLOBAL_RELATIVE_ALT: above home, which is the origin)."""
+        if self.profile is not Profile.ARDUPILOT:
+            return _UNSUPPORTED
+        # param1 (ground speed) is not used by fixed-wing GUIDED
+        p2, p3, p4, z = float(msg.param2), float(msg.param3), float(msg.param4), float(msg.z)
+        lat, lon = int(msg.x) * 1e-7, int(msg.y) * 1e-7
+        frame = int(msg.frame)
+        absolute = (_M.MAV_FRAME_GLOBAL, _M.MAV_FRAME_GLOBAL_INT)
+        relative = (_M.MAV_FRAME_GLOBAL_RELATIVE_ALT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        if (
+            not _finite(z)
+            or (int(msg.x) == 0 and int(msg.y) == 0)
+            or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0)
+            or frame not in absolute + relative
+        ):
+            return _DENIED
+        altitude = z - self.geodetic.origin.alt_m if frame in absolute else z
+        if math.isfinite(p2) and int(p2) & _M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            if self.modes.mode_name != "GUIDED" and not self.modes.set_plane_mode(PlaneMode.GUIDED, state):
+                return _FAILED
+            self.report_event(f"mode {self.modes.mode_name}")
+        north, east, _ = self.geodetic.to_ned(lat, lon, self.geodetic.origin.alt_m)
+        radius = p3 if math.isfinite(p3) and p3 > 0.0 else None
+        clockwise = not (math.isfinite(p4) and p4 != 0.0)
+        if not self.modes.reposition_guided(north, east, altitude, radius, clockwise):
+            return _FAILED
+        self.stats.repositions += 1
+        return _ACCEPTED
 
     def _do_set_mode(self, base: float, custom: float, sub: float, now_us: int, state: AircraftState) -> int:
         if not _finite(base, custom, sub) or not 0 <= custom < 2**31:
