@@ -627,7 +627,7 @@ class TrackerCore:
             active = tuple(s for s in active if len(self._height_samples[s]) >= MIN_HEIGHT_SAMPLES)
             if not active:
                 return tick
-        team, history = self._choose_team(active, k)
+        team = self._choose_team(active, k)
         events.extend(self._hold_airspeeds(team))
         session = self.session
         if (
@@ -638,6 +638,7 @@ class TrackerCore:
         ):
             heights = {s: self._altitude_estimate(s) for s in team}
             spec = PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options)
+            history = self.window.history(team, k, self.config.planner.past_horizon)
             if session is not None or history:
                 events.append(
                     Event(
@@ -675,10 +676,10 @@ class TrackerCore:
         return tick
 
     def _airspeeds_changed(self, session: _Session) -> bool:
-        planned = session.spec.params.airspeeds_mps
-        return tuple(planned) != tuple(
-            self._params_for(session.sysids, dict.fromkeys(session.sysids, 40.0)).airspeeds_mps
-        )
+        if self.config.planner.airspeeds_mps:
+            return False  # configured: never changes
+        planned = tuple(session.spec.params.airspeeds_mps)
+        return planned != tuple(self.airspeed_for(s) for s in session.sysids)
 
     def gap_fill_target(self, k: int, held_en_m: FloatArray) -> FloatArray:
         """The target output y_g for a tick without a detection of its own: the plan of tick k - 1
@@ -715,25 +716,24 @@ class TrackerCore:
         self.window.record(entry)
         return entry
 
-    def _choose_team(self, active: tuple[int, ...], k: int) -> tuple[tuple[int, ...], list[Measurement]]:
-        """The team to plan for at tick k and, for a new session, its seeding history.
-
-        All active aircraft, seeded with their common window; but while aircraft that are back (a
-        link outage, a reboot) lack a full window of their own, the team that was planned last goes
-        on without them (no gap in its setpoints), until the whole team's window is complete."""
+    def _choose_team(self, active: tuple[int, ...], k: int) -> tuple[int, ...]:
+        """The team to plan for at tick k: all active aircraft (a new session is seeded with their
+        common window); but while aircraft that are back (a link outage, a reboot) lack a full
+        window of their own, the team that was planned last goes on without them (no gap in its
+        setpoints), until the whole team's window is complete."""
         horizon = self.config.planner.past_horizon
-        history = self.window.history(active, k, horizon)
-        if len(history) >= horizon:
-            return active, history
+        window = self.window
+        full = len(window.history_entries(active, k, horizon))
+        if full >= horizon:
+            return active
         previous = tuple(s for s in self._last_team if s in active)
         if previous and previous != active:
             session = self.session
             if session is not None and session.sysids == previous and k == session.last_k + 1:
-                return previous, []
-            previous_history = self.window.history(previous, k, horizon)
-            if len(previous_history) > len(history):
-                return previous, previous_history
-        return active, history
+                return previous
+            if len(window.history_entries(previous, k, horizon)) > full:
+                return previous
+        return active
 
     def on_reboot(self, sysid: int) -> list[Event]:
         """An aircraft rebooted (a new boot session): its share of the estimation window and its

@@ -134,6 +134,18 @@ class MeasurementWindow:
         most :data:`MAX_INTERPOLATED` missed ticks (interpolated, which needs tick k recorded too)
         and at most :data:`MAX_PREDICTED_RUN` ticks in a row without a target measurement. Empty when
         tick k - 1 cannot be had."""
+        return [
+            Measurement(
+                np.array([e.rows[s] for s in team], dtype=np.float64),
+                np.asarray(e.target_en_m, dtype=np.float64),
+                np.array([e.applied_rad[s] for s in team], dtype=np.float64),
+                e.target_cov_m2,
+            )
+            for e in self.history_entries(team, k, length)
+        ]
+
+    def history_entries(self, team: tuple[int, ...], k: int, length: int) -> list[WindowEntry]:
+        """The entries of :meth:`history` (cheap: no Measurement built), oldest first."""
         by_k = {e.k: e for e in self._entries if all(s in e.rows for s in team)}
         out: list[WindowEntry] = []
         interpolated = 0
@@ -152,12 +164,4 @@ class MeasurementWindow:
             out.append(e)
             j -= 1
         out.reverse()
-        return [
-            Measurement(
-                np.array([e.rows[s] for s in team], dtype=np.float64),
-                np.asarray(e.target_en_m, dtype=np.float64),
-                np.array([e.applied_rad[s] for s in team], dtype=np.float64),
-                e.target_cov_m2,
-            )
-            for e in out
-        ]
+        return out

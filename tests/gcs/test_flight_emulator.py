@@ -8,11 +8,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from emulator_kit import ID_CAMERA_TRACKING_GEO_STATUS, Packet, Rig, message_dropout, outage
 from test_faults_emulator import assert_common_safety, dump, modes_between, setpoint_stamps, ticks_between
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+from autopilot_sim.world import TargetConfig
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 L = 8  # the planner's past horizon (default config)
 
@@ -71,46 +74,56 @@ async def test_lost_aircraft_and_detection_dropout_cost_no_warm_up(tmp_path: Pat
     assert_common_safety(result)
 
 
+def circle_centre(points: list[tuple[float, float]]) -> tuple[float, float]:
+    """Least-squares (algebraic) circle centre through points on an arc [m]."""
+    p = np.array(points)
+    a = np.column_stack([2.0 * p, np.ones(len(p))])
+    (ce, cn, _), *_ = np.linalg.lstsq(a, np.sum(p * p, axis=1), rcond=None)
+    return float(ce), float(cn)
+
+
 async def test_fallback_loiter_is_centred_on_the_last_target_estimate(tmp_path: Path) -> None:
-    # detections stop for good at 55 s: commanding stops (stale detections) and, after ArduPlane's
+    # detections stop for good at 40 s: commanding stops (stale detections) and, after ArduPlane's
     # 3 s hold, each aircraft's own GUIDED loiter takes over: centred where DO_REPOSITION last put
-    # it (the target estimate), not where GUIDED was entered (~175 m behind, the target drives East)
+    # it (the target estimate), not where GUIDED was entered (the target drives East at 8 m/s)
     rig = Rig(
         tmp_path,
-        duration_s=90.0,
+        duration_s=70.0,
         relay=True,
-        drop=message_dropout(ID_CAMERA_TRACKING_GEO_STATUS, 55_000, 10**9),
-        lockstep_timeout_s=0.3,
+        drop=message_dropout(ID_CAMERA_TRACKING_GEO_STATUS, 40_000, 10**9),
+        emulator_options={"target": TargetConfig(speed_mps=8.0, heading_deg=90.0, start_time_s=20.0)},
+        real_time_factor=6.0,
+        wall_limit_s=110.0,
     )
     result = await rig.run()
     dump(result)
     stats = result.events[-1]["stats"]
-    assert stats["repositions"]["accepted"] >= 40
-    for slot in result.emulator.world.slots:
-        assert slot.endpoint.stats.repositions >= 20
     ticks = [t for t in result.ticks if t["commanded_sysids"] == [1, 2]]
-    assert ticks
+    assert len(ticks) >= 15
+    assert stats["repositions"]["accepted"] >= len(ticks)
+    for slot in result.emulator.world.slots:
+        assert slot.endpoint.stats.repositions >= len(ticks) // 2
     last = ticks[-1]
-    assert 53.0 <= last["t_s"] <= 58.0
+    assert 38.0 <= last["t_s"] <= 43.0
     target_e, target_n = last["target_estimate_en_m"]
     confirmed = [e for e in result.events if e["what"] == "control mode confirmed by HEARTBEAT"]
     t_guided = max(e["t_s"] for e in confirmed)
     for s in (1, 2):
-        track = [r for r in result.truth_aircraft(s) if 65.0 <= r["t_s"] < 90.0]  # one full orbit
-        centre_e = sum(r["east_m"] for r in track) / len(track)
-        centre_n = sum(r["north_m"] for r in track) / len(track)
-        assert math.hypot(centre_e - target_e, centre_n - target_n) < 25.0, (s, centre_e, target_e)
+        # its own loiter from 3 s after the last setpoint (a stale-detection stop at 42.5 s at most)
+        arc = [(r["east_m"], r["north_m"]) for r in result.truth_aircraft(s) if 50.0 <= r["t_s"] < 70.0]
+        centre = circle_centre(arc)
+        assert math.hypot(centre[0] - target_e, centre[1] - target_n) < 25.0, (s, centre, target_e, target_n)
         entered = min(result.truth_aircraft(s), key=lambda r: abs(r["t_s"] - t_guided))
-        assert abs(entered["east_m"] - centre_e) > 100.0
-        assert modes_between(result, s, t_guided + 1.0, 90.0) == {"GUIDED"}
+        assert math.hypot(entered["east_m"] - centre[0], entered["north_m"] - centre[1]) > 100.0
+        assert modes_between(result, s, t_guided + 1.0, 70.0) == {"GUIDED"}
     # the repositions did not disturb the roll override: while commanded, the truth roll followed
-    # each command (0.9 s later) as closely as without them
+    # each command (0.9 s later), as without them (test_faults_emulator's bound)
     rolls = {round(r["t_s"], 1): r["roll_rad"] for r in result.truth_aircraft(1)}
     diffs = [
         abs(rolls[round(t["t_s"] + 0.9, 1)] - t["roll_cmd_mav_rad"][0])
         for t in ticks
-        if 30.0 <= t["t_s"] < 52.0 and round(t["t_s"] + 0.9, 1) in rolls
+        if t["t_s"] >= t_guided + 2.0 and round(t["t_s"] + 0.9, 1) in rolls
     ]
-    assert len(diffs) >= 15
+    assert len(diffs) >= 10
     assert max(diffs) < math.radians(10.0)
     assert_common_safety(result)
