@@ -136,6 +136,8 @@ async def test_the_planner_flies_the_airspeed_the_emulator_flies(tmp_path: Path)
         tmp_path,
         duration_s=45.0,
         planner_factory=factory,
+        real_time_factor=6.0,
+        wall_limit_s=100.0,
         emulator_options={
             "airspeed_mps": 19.0,
             "loiter_radius_m": 70.0,

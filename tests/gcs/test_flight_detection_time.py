@@ -70,7 +70,13 @@ def test_only_a_due_detection_is_waited_for() -> None:
 async def test_a_free_running_camera_does_not_make_the_ticks_wait(tmp_path: Path) -> None:
     # 2.5 Hz: the camera samples the tick's instant every other second only, so at every other tick
     # its latest detection is 200 ms old and the next one 200 ms away: nothing to wait for
-    rig = Rig(tmp_path, duration_s=45.0, emulator_options={"camera_rate_hz": 2.5})
+    rig = Rig(
+        tmp_path,
+        duration_s=45.0,
+        emulator_options={"camera_rate_hz": 2.5},
+        real_time_factor=6.0,
+        wall_limit_s=100.0,
+    )
     result = await rig.run()
     stats = result.events[-1]["stats"]
     engaged = [t for t in result.ticks if t["commanded_sysids"] == [1, 2]]

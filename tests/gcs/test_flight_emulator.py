@@ -33,6 +33,8 @@ async def test_lost_aircraft_and_detection_dropout_cost_no_warm_up(tmp_path: Pat
         relay=True,
         drop=drop,
         daemon_overrides={"planner": {"kind": "minmax", "worker": "thread", "altitudes_m": (40.0, 45.0)}},
+        real_time_factor=6.0,
+        wall_limit_s=110.0,
     )
     result = await rig.run()
     dump(result)
