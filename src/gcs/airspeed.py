@@ -46,6 +46,8 @@ MAX_RELATIVE_SCATTER = 0.05
 WINDOW = 60
 #: below this ground speed a sample says nothing about the airspeed (on the ground) [m/s].
 MIN_SPEED_MPS = 3.0
+#: the orbit fit is redone after this many new ground-velocity samples (ticks), not at every one.
+REFIT_EVERY = 5
 
 
 def eas_to_tas_factor(altitude_amsl_m: float) -> float:
@@ -73,22 +75,35 @@ class AirspeedEstimator:
     def __init__(self, window: int = WINDOW) -> None:
         self._velocities: collections.deque[tuple[float, float]] = collections.deque(maxlen=window)
         self._hud: collections.deque[tuple[float, float]] = collections.deque(maxlen=window)
+        #: samples added since the last orbit fit, and that fit's result
+        self._new_samples = 0
+        self._fit: AirspeedEstimate | None = None
 
     def clear(self) -> None:
         self._velocities.clear()
         self._hud.clear()
+        self._new_samples = 0
+        self._fit = None
 
     def observe_ground_velocity(self, v_east_mps: float, v_north_mps: float) -> None:
         finite = math.isfinite(v_east_mps) and math.isfinite(v_north_mps)
         if finite and math.hypot(v_east_mps, v_north_mps) >= MIN_SPEED_MPS:
             self._velocities.append((v_east_mps, v_north_mps))
+            self._new_samples += 1
 
     def observe_vfr_hud(self, airspeed_mps: float, altitude_amsl_m: float) -> None:
         if math.isfinite(airspeed_mps) and airspeed_mps >= MIN_SPEED_MPS and math.isfinite(altitude_amsl_m):
             self._hud.append((airspeed_mps, altitude_amsl_m))
 
     def orbit(self) -> AirspeedEstimate | None:
-        """The circle fit of the ground velocities, if they cover a turn (module docstring)."""
+        """The circle fit of the ground velocities, if they cover a turn (module docstring); redone
+        every REFIT_EVERY new samples."""
+        if self._new_samples >= REFIT_EVERY:
+            self._new_samples = 0
+            self._fit = self._fit_orbit()
+        return self._fit
+
+    def _fit_orbit(self) -> AirspeedEstimate | None:
         if len(self._velocities) < MIN_COVERAGE_BINS:
             return None
         v = np.array(self._velocities, dtype=np.float64)
@@ -104,8 +119,8 @@ class AirspeedEstimator:
         radius = math.sqrt(r2)
         rel = v - np.array([ce, cn])
         scatter = float(np.sqrt(np.mean((np.hypot(rel[:, 0], rel[:, 1]) - radius) ** 2)))
-        bins = {int((math.atan2(y, x) + math.pi) / (2.0 * math.pi) * 12.0) % 12 for x, y in rel}
-        if len(bins) < MIN_COVERAGE_BINS or scatter > MAX_RELATIVE_SCATTER * radius:
+        sectors = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + math.pi) / (2.0 * math.pi) * 12.0) % 12
+        if len(np.unique(sectors)) < MIN_COVERAGE_BINS or scatter > MAX_RELATIVE_SCATTER * radius:
             return None
         return AirspeedEstimate(radius, "orbit", (float(ce), float(cn)), scatter, len(v))
 
