@@ -115,6 +115,7 @@ class Daemon:
         self.detection_waits_timed_out = 0
         #: aircraft with a DO_REPOSITION in flight, and the repositions accepted / not
         self._repositioning: set[int] = set()
+        self._loiter_point: dict[int, tuple[float, float, float]] = {}
         self.repositions = {"accepted": 0, "failed": 0}
         self.events: list[dict[str, Any]] = []
         self.tick_records: list[dict[str, Any]] = []
@@ -602,9 +603,10 @@ class Daemon:
         for s in actions.mode_requests:
             self._spawn(self._take_control(s), f"take-control-{s}")
         for s, point in actions.loiter_points.items():
+            self._loiter_point[s] = point  # the newest wins; one DO_REPOSITION in flight per aircraft
             if s not in self._repositioning:
                 self._repositioning.add(s)
-                self._spawn(self._reposition(s, point), f"reposition-{s}")
+                self._spawn(self._reposition(s), f"reposition-{s}")
         self._evasive(actions, t_ms)
         record = actions.record
         record["latency_s"] = latency
@@ -746,19 +748,22 @@ class Daemon:
             if not confirmed:
                 self.streamer.stop(sysid)
 
-    async def _reposition(self, sysid: int, point: tuple[float, float, float]) -> None:
-        """Move the aircraft's guided loiter point (TrackerCore.guided_loiter_points): one COMMAND_INT
-        per tick, not retried (the next tick sends a fresher point), only while it may be commanded."""
+    async def _reposition(self, sysid: int) -> None:
+        """Move the aircraft's guided loiter point (TrackerCore.guided_loiter_points) to the newest
+        point of its ticks: one COMMAND_INT at a time, never retried (a point decided while one was
+        in flight is sent next, so the last point sent is the last one decided; a failed one is
+        replaced by the next tick's), and only while the aircraft may be commanded."""
         try:
-            if self.link is None or not self._may_command(sysid):
-                return
-            msg = guided_reposition(sysid, *point)
-            try:
-                await self.link.command_int(msg, timeout_s=self.config.link.command_timeout_s, retries=0)
-                self.repositions["accepted"] += 1
-            except CommandError as exc:
-                self.repositions["failed"] += 1
-                log.debug("system %d: DO_REPOSITION failed: %s", sysid, exc)
+            while (point := self._loiter_point.pop(sysid, None)) is not None:
+                if self.link is None or not self._may_command(sysid):
+                    return
+                msg = guided_reposition(sysid, *point)
+                try:
+                    await self.link.command_int(msg, timeout_s=self.config.link.command_timeout_s, retries=0)
+                    self.repositions["accepted"] += 1
+                except CommandError as exc:
+                    self.repositions["failed"] += 1
+                    log.debug("system %d: DO_REPOSITION failed: %s", sysid, exc)
         finally:
             self._repositioning.discard(sysid)
 

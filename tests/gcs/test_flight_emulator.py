@@ -112,11 +112,16 @@ async def test_fallback_loiter_is_centred_on_the_last_target_estimate(tmp_path: 
     t_guided = max(e["t_s"] for e in confirmed)
     for s in (1, 2):
         # its own loiter from 3 s after the last setpoint (a stale-detection stop at 42.5 s at most)
-        arc = [(r["east_m"], r["north_m"]) for r in result.truth_aircraft(s) if 50.0 <= r["t_s"] < 70.0]
+        arc = [(r["east_m"], r["north_m"]) for r in result.truth_aircraft(s) if 52.0 <= r["t_s"] < 70.0]
         centre = circle_centre(arc)
-        assert math.hypot(centre[0] - target_e, centre[1] - target_n) < 25.0, (s, centre, target_e, target_n)
         entered = min(result.truth_aircraft(s), key=lambda r: abs(r["t_s"] - t_guided))
-        assert math.hypot(entered["east_m"] - centre[0], entered["north_m"] - centre[1]) > 100.0
+        from_entry = math.hypot(entered["east_m"] - centre[0], entered["north_m"] - centre[1])
+        from_target = math.hypot(centre[0] - target_e, centre[1] - target_n)
+        # within the target's motion over the last repositions and the loiter's capture of its
+        # circle (8 m/s target; 60 m loiter radius), far from where GUIDED was entered
+        assert from_target < 40.0, (s, centre, target_e, target_n)
+        assert from_entry > 100.0
+        assert from_target < 0.3 * from_entry
         assert modes_between(result, s, t_guided + 1.0, 70.0) == {"GUIDED"}
     # the repositions did not disturb the roll override: while commanded, the truth roll followed
     # each command (0.9 s later), as without them (test_faults_emulator's bound)
