@@ -28,7 +28,7 @@ from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
 from gcs.detections import Detection, detection_due
 from gcs.errors import CommandError, PlannerWorkerError
-from gcs.link import STREAM_MIN_INTERVAL_US, STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
+from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
 from gcs.planning import PlannerFactory, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter
@@ -52,6 +52,9 @@ __all__ = ["Daemon", "EndpointOpener"]
 log = logging.getLogger("gcs.daemon")
 
 EndpointOpener = Callable[[Address], Awaitable[DatagramTransport]]
+
+#: VFR_HUD (airspeed) stream interval requested from every aircraft [us] (4 Hz).
+VFR_HUD_INTERVAL_US = 250_000.0
 
 
 async def _open_udp(address: Address) -> DatagramTransport:
@@ -470,16 +473,16 @@ class Daemon:
 
     async def _request_streams(self, sysid: int) -> None:
         """SET_MESSAGE_INTERVAL for each message we use, then HOME_POSITION until it arrives, then
-        SYSTEM_TIME at 1 Hz (GPS time: the exact boot-clock offset, see gcs.clock_sync; asked last so
-        that nothing waits for it, and refused or unanswered it only leaves the telemetry method).
+        SYSTEM_TIME at 1 Hz and VFR_HUD at 4 Hz (GPS time: the exact boot-clock offset, see
+        gcs.clock_sync; the airspeed, see gcs.airspeed), asked last so that nothing waits for them:
+        refused or unanswered, they leave the telemetry method and the orbit fit respectively.
 
         Each request stands alone (a lost ACK for one must not cancel the others) and the HOME request
         is repeated (bounded) because the origin, and so every tick, waits for it."""
         assert self.link is not None
         interval_us = 1e6 / self.config.link.telemetry_rate_hz
         for msg_id in STREAMED_MESSAGE_IDS:
-            interval = max(interval_us, STREAM_MIN_INTERVAL_US.get(msg_id, 0.0))
-            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval), "stream")
+            await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), "stream")
         for _ in range(30):
             if self.vehicles[sysid].home is not None or self.core.frame is not None:
                 break
@@ -488,6 +491,9 @@ class Daemon:
             await asyncio.sleep(0.5)
         await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
                             (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6), "SYSTEM_TIME stream", logging.INFO)
+        # the airspeed the planner uses (gcs.airspeed), needed only at the first plan, so asked last
+        await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            (dialect.MAVLINK_MSG_ID_VFR_HUD, VFR_HUD_INTERVAL_US), "VFR_HUD stream")
 
     async def _request(self, sysid: int, command: int, params: tuple[float, ...], what: str,
                        level: int = logging.WARNING) -> None:

@@ -34,13 +34,7 @@ __all__ = ["LinkStats", "MavlinkLink", "Route", "signing_config_from"]
 log = logging.getLogger("gcs.link")
 
 #: the messages the daemon asks every aircraft to stream.
-STREAMED_MESSAGE_IDS = (
-    dialect.MAVLINK_MSG_ID_ATTITUDE,
-    dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    dialect.MAVLINK_MSG_ID_VFR_HUD,  # the airspeed the planner uses (gcs.airspeed)
-)
-#: streams that need less than the telemetry rate: their smallest interval [us] (VFR_HUD at 4 Hz).
-STREAM_MIN_INTERVAL_US = {dialect.MAVLINK_MSG_ID_VFR_HUD: 250_000.0}
+STREAMED_MESSAGE_IDS = (dialect.MAVLINK_MSG_ID_ATTITUDE, dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
 
 
 def signing_config_from(passphrase: str, key_hex: str, link_id: int, required: bool) -> SigningConfig | None:
@@ -297,7 +291,7 @@ class MavlinkLink:
             await self.command_long(
                 sysid,
                 dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (msg_id, max(interval_us, STREAM_MIN_INTERVAL_US.get(msg_id, 0.0))),
+                (msg_id, interval_us),
                 timeout_s=timeout_s,
                 retries=retries,
             )
