@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from gcs.authority import RouteEvent, RouteTable, pins_from
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection
+from gcs.detections import Detection, detection_due
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge
@@ -38,7 +38,7 @@ from gcs.payloads import tick_payloads
 from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter, jsonable
 from gcs.safety import may_command, safe_roll_command
-from gcs.setpoints import SetpointStreamer, attitude_setpoint, target_acceleration_setpoint
+from gcs.setpoints import SetpointStreamer, attitude_setpoint, guided_reposition, target_acceleration_setpoint
 from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
@@ -69,6 +69,8 @@ RECENT_EVENTS = 1000
 OPERATOR_SIGNALS = {signal.SIGUSR1: "engage", signal.SIGUSR2: "disengage"}
 #: events held until the run log's meta line (the first tick); beyond, the oldest are dropped.
 EARLY_EVENTS = 1000
+#: VFR_HUD (airspeed) stream interval requested from every aircraft [us] (4 Hz).
+VFR_HUD_INTERVAL_US = 250_000.0
 
 
 async def _open_udp(address: Address) -> DatagramTransport:
@@ -153,6 +155,12 @@ class Daemon:
         self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EVENTS)
         #: the latest tick records (oldest dropped beyond RECENT_TICKS).
         self.tick_records: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_TICKS)
+        #: ticks that waited detection_wait_s for a due detection that did not come
+        self.detection_waits_timed_out = 0
+        #: aircraft with a DO_REPOSITION in flight, and the repositions accepted / not
+        self._repositioning: set[int] = set()
+        self._loiter_point: dict[int, tuple[float, float, float]] = {}
+        self.repositions = {"accepted": 0, "failed": 0}
         self._tick_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self._event_listeners: list[asyncio.Queue[dict[str, Any]]] = []
         self.ready = asyncio.Event()
@@ -202,6 +210,8 @@ class Daemon:
             "mqtt": dataclasses.asdict(self.mqtt.stats) if self.mqtt else {},
             "web": dataclasses.asdict(self.web.hub.stats) if self.web else {},
             "ticks_dropped": self.ticks_dropped,
+            "detection_waits_timed_out": self.detection_waits_timed_out,
+            "repositions": dict(self.repositions),
             "setpoints_sent": self.setpoints_sent,
             "telemetry_rates": self.rates.stats(),
             "clock": {
@@ -509,7 +519,7 @@ class Daemon:
                 boots = self.clocks.reboots(sysid)
                 self._clock_events(self.clocks.observe_telemetry(sysid, new.time_boot_ms, now))
                 if self.clocks.reboots(sysid) != boots:
-                    self._new_boot_session(sysid)
+                    self._on_reboot(sysid)
             self._on_telemetry(sysid, vs, now)
         elif kind == "SYSTEM_TIME" and component == 1:
             self._clock_events(
@@ -534,10 +544,13 @@ class Daemon:
             await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
                                 "stream re-assertion")
 
-    def _new_boot_session(self, sysid: int) -> None:
-        """Execute the core's decision on a rebooted aircraft: stop its setpoints at once."""
+    def _on_reboot(self, sysid: int) -> None:
+        """An aircraft's clock restarted (gcs.clock_sync: a new boot session): its setpoints stop at once
+        (they were stamped on its old clock), its share of the estimation window is dropped (the others
+        are re-planned at the next tick), and the authority policy decides on its re-engagement
+        (safety.reengage_after_reboot)."""
         self.streamer.stop(sysid)
-        for ev in self.core.on_new_boot_session(sysid):
+        for ev in [*self.core.on_new_boot_session(sysid), *self.core.on_reboot(sysid)]:
             self._event(ev)
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:
@@ -557,7 +570,12 @@ class Daemon:
         ref = self.clocks.to_reference
         times = [t for t in (ref(v.sysid, telemetry_time_ms(v)) for v in live) if t is not None]
         latest = [t for t in (ref(v.sysid, v.time_boot_ms) for v in live) if t is not None]
+        restarts = self.clock.restarts
         k = self.clock.update(times, now, latest)
+        if self.clock.restarts != restarts:
+            self.core.on_timeline_restart()
+            self._event(Event("warning", "reference timeline went back (reboot): tick count restarted",
+                              {"k": k}))
         if k is None:
             pending = self.clock.pending_since_s
             if pending is not None and self._clock_timer is None and not self._stop.is_set():
@@ -592,8 +610,9 @@ class Daemon:
 
     async def _request_streams(self, sysid: int) -> None:
         """SET_MESSAGE_INTERVAL for each message we use, then HOME_POSITION until it arrives, then
-        SYSTEM_TIME at 1 Hz (GPS time: the exact boot-clock offset, see gcs.clock_sync; asked last so
-        that nothing waits for it, and refused or unanswered it only leaves the telemetry method).
+        SYSTEM_TIME at 1 Hz and VFR_HUD at 4 Hz (GPS time: the exact boot-clock offset, see
+        gcs.clock_sync; the airspeed, see gcs.airspeed), asked last so that nothing waits for them:
+        refused or unanswered, they leave the telemetry method and the orbit fit respectively.
 
         Each request stands alone (a lost ACK for one must not cancel the others) and the HOME request
         is repeated (bounded) because the origin, and so every tick, waits for it."""
@@ -610,6 +629,9 @@ class Daemon:
             await asyncio.sleep(0.5)
         await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
                             (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6), "SYSTEM_TIME stream", logging.INFO)
+        # the airspeed the planner uses (gcs.airspeed), needed only at the first plan, so asked last
+        await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            (dialect.MAVLINK_MSG_ID_VFR_HUD, VFR_HUD_INTERVAL_US), "VFR_HUD stream")
 
     async def _request(self, sysid: int, command: int, params: tuple[float, ...], what: str,
                        level: int = logging.WARNING) -> None:
@@ -699,19 +721,23 @@ class Daemon:
 
     # -- ticks -----------------------------------------------------------------------------------
     async def _wait_detections(self, t_ms: int) -> None:
-        """Let the detections of the tick's instant arrive (they follow their aircraft's telemetry)."""
+        """Let the detections due at the tick's instant arrive (a camera sampling at the telemetry
+        instants sends them right after its aircraft's telemetry; see gcs.detections.detection_due):
+        a free-running camera whose next detection is not due is not waited for."""
         wait_s = self.config.engagement.detection_wait_s
         deadline = time.monotonic() + wait_s
-        period = self.clock.period_ms
         while True:
             expecting = []
             for s, vs in self.vehicles.items():
                 det = vs.detection
                 det_ms = None if det is None else self.clocks.to_reference(s, det.time_boot_ms)
-                if det_ms is not None and t_ms - period - 1 <= det_ms < t_ms:
+                due = det_ms is not None and detection_due(det_ms, vs.detection_interval_ms, t_ms)
+                if due and det_ms is not None and det_ms < t_ms:
                     expecting.append(s)
             remaining = deadline - time.monotonic()
             if not expecting or remaining <= 0.0:
+                if expecting:
+                    self.detection_waits_timed_out += 1
                 return
             self._detection_arrived.clear()
             try:
@@ -743,8 +769,11 @@ class Daemon:
                     try:
                         key = tick.spec.build_key
                         if tick.reset or key in self._reset_pending:
+                            # a new session, or a planner loaded since: seeded with the kept window
                             self._reset_pending.discard(key)
-                            await self.worker.reset(tick.spec)
+                            history = tick.history if tick.reset else self.core.window.history(
+                                tuple(tick.sysids), k, self.config.planner.past_horizon)
+                            await self.worker.prime(tick.spec, history)
                         result = await self.worker.step(tick.spec, tick.measurement)
                     except PlannerWorkerError as exc:
                         self._event(Event("error", "planner worker error", {"error": str(exc)}))
@@ -774,6 +803,11 @@ class Daemon:
                 latency = time.monotonic() - trigger_wall
         for s in actions.mode_requests:
             self._spawn(self._take_control(s), f"take-control-{s}")
+        for s, point in actions.loiter_points.items():
+            self._loiter_point[s] = point  # the newest wins; one DO_REPOSITION in flight per aircraft
+            if s not in self._repositioning:
+                self._repositioning.add(s)
+                self._spawn(self._reposition(s), f"reposition-{s}")
         self._evasive(actions, t_ms)
         record = actions.record
         record["latency_s"] = latency
@@ -899,6 +933,25 @@ class Daemon:
             self._event(self.core.mode_request_done(sysid, confirmed))
             if not confirmed:
                 self.streamer.stop(sysid)
+
+    async def _reposition(self, sysid: int) -> None:
+        """Move the aircraft's guided loiter point (TrackerCore.guided_loiter_points) to the newest
+        point of its ticks: one COMMAND_INT at a time, never retried (a point decided while one was
+        in flight is sent next, so the last point sent is the last one decided; a failed one is
+        replaced by the next tick's), and only while the aircraft may be commanded."""
+        try:
+            while (point := self._loiter_point.pop(sysid, None)) is not None:
+                if self.link is None or not self._may_command(sysid):
+                    return
+                msg = guided_reposition(sysid, *point)
+                try:
+                    await self.link.command_int(msg, timeout_s=self.config.link.command_timeout_s, retries=0)
+                    self.repositions["accepted"] += 1
+                except CommandError as exc:
+                    self.repositions["failed"] += 1
+                    log.debug("system %d: DO_REPOSITION failed: %s", sysid, exc)
+        finally:
+            self._repositioning.discard(sysid)
 
     async def _prestream_wait(self, sysid: int, duration_s: float) -> None:
         """Let the pre-stream run ``duration_s`` of the aircraft's own time (PX4 judges the stream on

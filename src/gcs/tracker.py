@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs import frames
+from gcs.airspeed import AirspeedEstimate, AirspeedEstimator
 from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
@@ -27,7 +28,8 @@ from gcs.detections import Detection
 from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
-from gcs.vehicle import VehicleState
+from gcs.vehicle import REBOOT_JUMP_MS, VehicleState
+from gcs.window import MeasurementWindow, WindowEntry
 from planner import (
     GeolocationNoise,
     InvalidMeasurementError,
@@ -54,6 +56,13 @@ FloatArray = NDArray[np.float64]
 #: ticks of telemetry averaged into each aircraft's planner altitude before planning starts, when the
 #: altitudes are not configured.
 MIN_HEIGHT_SAMPLES = 10
+#: measured airspeeds are rounded to this [m/s]: while the airspeed is a constant of the compiled
+#: planner problem, every distinct value is a build (about 1.5 min); 0.25 m/s is 1.7 % at 15 m/s.
+AIRSPEED_QUANTUM_MPS = 0.5
+#: a measured orbit replaces a held VFR_HUD-based airspeed when they differ by more than this.
+AIRSPEED_UPGRADE_FRACTION = 0.02
+#: the airspeed planned with while nothing is measured (Table 1) [m/s].
+DEFAULT_AIRSPEED_MPS = 15.0
 
 
 class TickClock:
@@ -63,17 +72,23 @@ class TickClock:
     when some lag, ``wait_s`` of wall time after the first one did (a lost datagram or a silent
     aircraft must not stop the others from being served; the laggards' latest states are used, and an
     aircraft whose state is too old is left out of the plan by :meth:`TrackerCore.prepare_tick`).
-    Each tick is reported once. A timeline that jumps back by more than a minute (reboot of a lone
-    aircraft or of the emulator) restarts the count.
+    Each tick is reported once. A timeline that jumps back by more than ``restart_jump_ms`` (the
+    reboot of a lone aircraft or of the emulator: the same bound that declares a reboot, 10 s, see
+    gcs.vehicle.REBOOT_JUMP_MS) restarts the count at once (``restarts`` counts them), so ticks never
+    wait for the new clock to catch up with the old one.
 
     Times given here must be on one timeline: each aircraft's ``time_boot_ms`` minus its boot-clock
     offset (:class:`gcs.clock_sync.ClockSync`; all offsets are 0 when the aircraft share one clock).
     ``by_telemetry`` and ``by_wall`` count the ticks found each way (``last_trigger`` the latest).
     """
 
-    def __init__(self, sample_period_s: float, wait_s: float = 0.25) -> None:
+    def __init__(
+        self, sample_period_s: float, wait_s: float = 0.25, restart_jump_ms: int = REBOOT_JUMP_MS
+    ) -> None:
         self.period_ms = sample_period_s * 1000.0
         self.wait_s = wait_s
+        self.restart_jump_ms = restart_jump_ms
+        self.restarts = 0
         self.last_k: int | None = None
         #: wall time at which some (not all) aircraft first reported the next tick, if pending.
         self.pending_since_s: float | None = None
@@ -98,8 +113,9 @@ class TickClock:
         k_all = int(min(times_ms) // self.period_ms)
         k_any = int(max(latest_ms or times_ms) // self.period_ms)
         last = self.last_k
-        if last is not None and k_any < last - 60_000 / self.period_ms:
-            last = None  # the vehicle clock went back: reboot
+        if last is not None and max(latest_ms or times_ms) < last * self.period_ms - self.restart_jump_ms:
+            last = None  # the reference timeline went back: a reboot
+            self.restarts += 1
         if last is None or k_all > last:
             self.last_k = k_all
             self.pending_since_s = None
@@ -161,8 +177,6 @@ class _Session:
     spec: PlannerSpec
     last_k: int
     fed: int = 0
-    psi_prev: dict[int, float] = field(default_factory=dict)
-    applied_paper: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -180,6 +194,12 @@ class TickInput:
     spec: PlannerSpec | None = None
     reset: bool = False
     events: list[Event] = field(default_factory=list)
+    #: with ``reset``: the measurements of the ticks before k for the new session's team (oldest
+    #: first, at most L), to be fed to the fresh planner before ``measurement`` (gcs.window).
+    history: list[Measurement] = field(default_factory=list)
+    #: False when no detection of this tick exists and the target output is the planner's own
+    #: one-step prediction (a short detection gap, see prepare_tick).
+    target_measured: bool = True
 
 
 @dataclass(slots=True)
@@ -196,6 +216,9 @@ class TickActions:
     evasive_accel_source: str | None = None
     events: list[Event] = field(default_factory=list)
     record: dict[str, Any] = field(default_factory=dict)
+    #: ArduPilot: the guided loiter point (lat [deg], lon [deg], alt AMSL [m]) of each commanded
+    #: aircraft, on the target estimate (guided_loiter_points)
+    loiter_points: dict[int, tuple[float, float, float]] = field(default_factory=dict)
 
 
 class TrackerCore:
@@ -239,6 +262,22 @@ class TrackerCore:
             restart_rule=p.restart_rule,
         )
         self.roll_limit_rad = p.max_roll_rad
+        #: every tick's measurements, kept across planner sessions (team changes, missed ticks)
+        self.window = MeasurementWindow(p.past_horizon + 2)
+        #: per aircraft: its latest unwrapped heading, and the roll command applied since the last
+        #: tick (paper convention; absent: it flew on its own autopilot, the measured roll is used)
+        self._psi_prev: dict[int, float] = {}
+        self._applied: dict[int, float] = {}
+        #: the team of the last planned tick (kept when its session ends, for re-seeding)
+        self._last_team: tuple[int, ...] = ()
+        #: (k, target East-North [m]) predicted for tick k by the plan of tick k - 1
+        self._predicted_target: tuple[int, FloatArray] | None = None
+        #: per aircraft commanded in GUIDED: the altitude AMSL its guided loiter point holds [m]
+        self._guided_alt_m: dict[int, float] = {}
+        #: per aircraft: its airspeed measurement (one sample per tick) and the estimate held for
+        #: the planner (airspeed_for), when planner.airspeeds_mps is not configured
+        self._airspeed_estimators = {s: AirspeedEstimator() for s in self.sysids}
+        self.airspeeds: dict[int, AirspeedEstimate] = {}
 
     # -- origin ----------------------------------------------------------------------------------
     def learn_origin(self, vehicles: Mapping[int, VehicleState]) -> Event | None:
@@ -401,7 +440,7 @@ class TrackerCore:
 
         altitudes = pick(p.altitudes_m, [max(5.0, heights[s]) for s in sysids])
         return TrackingParams(
-            airspeeds_mps=pick(p.airspeeds_mps, [15.0] * len(sysids)),
+            airspeeds_mps=pick(p.airspeeds_mps, [self.airspeed_for(s) for s in sysids]),
             altitudes_m=altitudes,
             roll_bandwidth_per_s=(p.roll_bandwidth_per_s,) * len(sysids),
             max_roll_rad=p.max_roll_rad,
@@ -416,6 +455,65 @@ class TrackerCore:
             future_horizon=p.future_horizon,
             noise=self.noise,
         )
+
+    def airspeed_for(self, sysid: int) -> float:
+        """The airspeed s_j planned with when none is configured: the estimate held for the aircraft
+        (rounded to AIRSPEED_QUANTUM_MPS), else Table 1's 15 m/s [m/s]."""
+        held = self.airspeeds.get(sysid)
+        if held is None:
+            return DEFAULT_AIRSPEED_MPS
+        q = AIRSPEED_QUANTUM_MPS
+        return round(held.airspeed_mps / q) * q if q > 0.0 else held.airspeed_mps
+
+    def _observe_airspeeds(self, vehicles: Mapping[int, VehicleState], sysids: Sequence[int]) -> None:
+        """One sample per tick of each fresh aircraft's ground velocity and VFR_HUD (gcs.airspeed)."""
+        for s in sysids:
+            vs = vehicles.get(s)
+            est = self._airspeed_estimators.get(s)
+            if vs is None or est is None or vs.position is None:
+                continue
+            est.observe_ground_velocity(vs.position.v_east_mps, vs.position.v_north_mps)
+            if vs.vfr_hud is not None:
+                est.observe_vfr_hud(vs.vfr_hud.airspeed_mps, vs.position.alt_m)
+
+    def _hold_airspeeds(self, team: Sequence[int]) -> list[Event]:
+        """When the planner's airspeeds are fixed: the first estimate of an aircraft is taken when it
+        first enters a plan (measured during the warm-up, from VFR_HUD or a loiter orbit) and held
+        for the run, so the planner does not change every tick; a held VFR_HUD value is replaced once
+        by an orbit fit that differs by more than AIRSPEED_UPGRADE_FRACTION (a new session, seeded
+        from the window: no warm-up). Configured airspeeds always win."""
+        if self.config.planner.airspeeds_mps:
+            return []
+        events = []
+        for s in team:
+            estimator = self._airspeed_estimators.get(s)
+            new = None if estimator is None else estimator.estimate()
+            held = self.airspeeds.get(s)
+            if new is None:
+                continue
+            upgrade = (
+                held is not None
+                and held.method != "orbit"
+                and new.method == "orbit"
+                and abs(new.airspeed_mps - held.airspeed_mps) > AIRSPEED_UPGRADE_FRACTION * held.airspeed_mps
+            )
+            if held is None or upgrade:
+                self.airspeeds[s] = new
+                events.append(
+                    Event(
+                        "info",
+                        "airspeed measured: held for the planner",
+                        {
+                            "sysid": s,
+                            "airspeed_mps": new.airspeed_mps,
+                            "planned_mps": self.airspeed_for(s),
+                            "method": new.method,
+                            "wind_en_mps": new.wind_en_mps,
+                            "previous_mps": None if held is None else held.airspeed_mps,
+                        },
+                    )
+                )
+        return events
 
     def _altitude_estimate(self, sysid: int) -> float:
         """The planner altitude h_j of an aircraft when none is configured: the mean height above the
@@ -518,11 +616,17 @@ class TrackerCore:
                 candidates[s] = max(options, key=lambda d: d.time_boot_ms)
         fresh = fresh_detections(candidates.values(), t_ms, self.config.safety.max_detection_age_s)
         views = [v for v in (self._detection_view(d, vehicles, t_ms) for d in fresh) if v is not None]
+        # Only detections of this tick's period measure y_g at k; older ones (a short dropout, up to
+        # max_detection_age_s) would put an old position at time k (15 m off for a 7.5 m/s target 2 s
+        # later): the tick then carries the planner's own prediction instead (gap_fill_target).
+        period_s = self.config.planner.sample_period_s
+        current = [v for v in views if v.age_s < period_s]
         tick.detections = views
-        if views:
+        used = current or views
+        if used:
             try:
                 fused, cov = fuse_geolocations(
-                    np.array([[v.east_m, v.north_m] for v in views]), np.array([v.cov_en_m2 for v in views])
+                    np.array([[v.east_m, v.north_m] for v in used]), np.array([v.cov_en_m2 for v in used])
                 )
                 tick.fused_en_m, tick.fused_cov_m2 = fused, cov
             except InvalidMeasurementError as exc:
@@ -538,6 +642,13 @@ class TrackerCore:
                 )
                 self.session = None
             return tick
+        target = np.asarray(tick.fused_en_m)
+        if not current:
+            tick.target_measured = False
+            target = self.gap_fill_target(k, target)
+        # the measurement of every fresh aircraft goes into the window, planned or not
+        self._observe_airspeeds(vehicles, [s for s in self.sysids if ready[s]])
+        entry = self._window_entry(k, [s for s in self.sysids if ready[s]], vehicles, target, tick)
         active = tuple(s for s in self.sysids if ready[s] and self.authority[s] is not Authority.OVERRIDDEN)
         if self.phase is Phase.ENGAGED and len(active) < len(self.sysids):
             lost = [s for s in self.sysids if s not in active]
@@ -550,29 +661,43 @@ class TrackerCore:
             _, up = self._uav_paper_state(vehicles[s], None)
             samples = self._height_samples.setdefault(s, collections.deque(maxlen=60))
             samples.append(up - (self._ground_up(candidates[s]) if s in candidates else 0.0))
-        if len(self.config.planner.altitudes_m) == 0 and any(
-            len(self._height_samples[s]) < MIN_HEIGHT_SAMPLES for s in active
-        ):
-            return tick  # altitudes from telemetry: average a few ticks first (GPS height is noisy)
+        if len(self.config.planner.altitudes_m) == 0:
+            # altitudes from telemetry: average a few ticks of each aircraft first (GPS height is noisy)
+            active = tuple(s for s in active if len(self._height_samples[s]) >= MIN_HEIGHT_SAMPLES)
+            if not active:
+                return tick
+        team = self._choose_team(active, k)
+        events.extend(self._hold_airspeeds(team))
         session = self.session
-        if session is None or session.sysids != active or k != session.last_k + 1:
-            heights = {s: self._altitude_estimate(s) for s in active}
-            spec = PlannerSpec(self.config.planner.kind, self._params_for(active, heights), self.options)
-            if session is not None:
+        if (
+            session is None
+            or session.sysids != team
+            or k != session.last_k + 1
+        ):
+            heights = {s: self._altitude_estimate(s) for s in team}
+            spec = PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options)
+            history = self.window.history(team, k, self.config.planner.past_horizon)
+            if session is not None or history:
                 events.append(
                     Event(
                         "info",
                         "planner restarted",
-                        {"sysids": list(active), "previous": list(session.sysids)},
+                        {
+                            "sysids": list(team),
+                            "previous": [] if session is None else list(session.sysids),
+                            "seeded_ticks": len(history),
+                        },
                     )
                 )
-            session = _Session(active, spec, k - 1)
+            session = _Session(team, spec, k - 1)
             self.session = session
             tick.reset = True
+            tick.history = history
         else:
-            # same team, next tick: new per-flight values (altitude estimates, ...) re-parameterise
-            # the running planner (runtime values of its build: no build, its window is kept)
-            params = self._params_for(active, {s: self._altitude_estimate(s) for s in active})
+            # same team, next tick: new per-flight values (altitude estimates, held airspeeds)
+            # re-parameterise the running planner (runtime values of its build: no build, its window
+            # is kept)
+            params = self._params_for(team, {s: self._altitude_estimate(s) for s in team})
             if params != session.spec.params:
                 old = session.spec.params
                 session.spec = PlannerSpec(self.config.planner.kind, params, self.options)
@@ -581,7 +706,7 @@ class TrackerCore:
                         "info",
                         "planner re-parameterised",
                         {
-                            "sysids": list(active),
+                            "sysids": list(team),
                             "altitudes_m": list(params.altitudes_m),
                             "previous_altitudes_m": list(old.altitudes_m),
                             "airspeeds_mps": list(params.airspeeds_mps),
@@ -589,19 +714,17 @@ class TrackerCore:
                         },
                     )
                 )
-        rows = []
-        applied = []
-        for s in active:
-            row, _ = self._uav_paper_state(vehicles[s], session.psi_prev.get(s))
-            session.psi_prev[s] = row[2]
-            rows.append(row)
-            applied.append(session.applied_paper.get(s, row[3]))
-        tick.sysids = active
+        self._last_team = team
+        rows = [list(entry.rows[s]) for s in team]
+        tick.sysids = team
         tick.uav_states = rows
         tick.spec = session.spec
         try:
             tick.measurement = Measurement(
-                np.array(rows), np.asarray(tick.fused_en_m), np.array(applied), tick.fused_cov_m2
+                np.array(rows),
+                target,
+                np.array([entry.applied_rad[s] for s in team]),
+                tick.fused_cov_m2,
             )
         except InvalidMeasurementError as exc:
             events.append(Event("warning", "invalid measurement", {"error": str(exc)}))
@@ -609,8 +732,83 @@ class TrackerCore:
             return tick
         session.last_k = k
         session.fed += 1
-        session.applied_paper.clear()
         return tick
+
+    def gap_fill_target(self, k: int, held_en_m: FloatArray) -> FloatArray:
+        """The target output y_g for a tick without a detection of its own: the plan of tick k - 1
+        predicted the target at k as x_hat_{k-1|k-1} advanced one period at its estimated velocity;
+        without such a plan, the latest detection held (``held_en_m``).
+
+        Eq. (10)'s term lambda_n ||y_k - C x_k||^2 then ties x_k to the estimator's own prediction
+        rather than to a measurement: it adds no information (the residual is zero at the previous
+        solution's trajectory) and biases nothing beyond that tick's share of the window; a held old
+        detection instead puts the target where it was seconds ago."""
+        predicted = self._predicted_target
+        if predicted is not None and predicted[0] == k:
+            return predicted[1].copy()
+        return np.asarray(held_en_m, dtype=np.float64)
+
+    def _window_entry(
+        self,
+        k: int,
+        sysids: list[int],
+        vehicles: Mapping[int, VehicleState],
+        target_en_m: FloatArray,
+        tick: TickInput,
+    ) -> WindowEntry:
+        """Record tick k's outputs of ``sysids`` (headings unwrapped per aircraft across sessions)."""
+        rows: dict[int, tuple[float, float, float, float]] = {}
+        applied: dict[int, float] = {}
+        for s in sysids:
+            row, _ = self._uav_paper_state(vehicles[s], self._psi_prev.get(s))
+            self._psi_prev[s] = row[2]
+            rows[s] = (row[0], row[1], row[2], row[3])
+            applied[s] = self._applied.get(s, row[3])
+        self._applied.clear()
+        entry = WindowEntry(k, rows, applied, target_en_m, tick.fused_cov_m2, tick.target_measured)
+        self.window.record(entry)
+        return entry
+
+    def _choose_team(self, active: tuple[int, ...], k: int) -> tuple[int, ...]:
+        """The team to plan for at tick k: all active aircraft (a new session is seeded with their
+        common window); but while aircraft that are back (a link outage, a reboot) lack a full
+        window of their own, the team that was planned last goes on without them (no gap in its
+        setpoints), until the whole team's window is complete."""
+        horizon = self.config.planner.past_horizon
+        window = self.window
+        full = len(window.history_entries(active, k, horizon))
+        if full >= horizon:
+            return active
+        previous = tuple(s for s in self._last_team if s in active)
+        if previous and previous != active:
+            session = self.session
+            if session is not None and session.sysids == previous and k == session.last_k + 1:
+                return previous
+            if len(window.history_entries(previous, k, horizon)) > full:
+                return previous
+        return active
+
+    def on_reboot(self, sysid: int) -> list[Event]:
+        """An aircraft rebooted (a new boot session): its share of the estimation window and its
+        heading branch are dropped, and the planner session it was in ends, so that nothing is stitched
+        across the reboot; the others are re-planned at the next tick from their own window."""
+        self.window.drop_aircraft(sysid)
+        self._guided_alt_m.pop(sysid, None)
+        self._psi_prev.pop(sysid, None)
+        self._applied.pop(sysid, None)
+        self._last_team = tuple(s for s in self._last_team if s != sysid)
+        if self.session is not None and sysid in self.session.sysids:
+            self.session = None
+        return [Event("warning", "aircraft rebooted: its estimation window is dropped", {"sysid": sysid})]
+
+    def on_timeline_restart(self) -> None:
+        """The reference timeline restarted (every aircraft rebooted, or a lone one): no window."""
+        self.window.clear()
+        self._psi_prev.clear()
+        self._applied.clear()
+        self._last_team = ()
+        self._predicted_target = None
+        self.session = None
 
     # -- after planning --------------------------------------------------------------------------
     def finish_tick(
@@ -652,7 +850,7 @@ class TrackerCore:
                         actions.prestream_mav_rad[s] = frames.mav_roll_from_paper(u)
                 elif auth is Authority.CONTROLLED and u is not None:
                     actions.commands_mav_rad[s] = frames.mav_roll_from_paper(u)
-                    session.applied_paper[s] = u
+                    self._applied[s] = u
                     commands_paper.append(u)
             if self.config.engagement.evasive_target and result.worst_case_target_accel_mps2 is not None:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
@@ -670,8 +868,54 @@ class TrackerCore:
             set(actions.release)
             | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
         )
+        self._predicted_target = self._predict_target(tick, result)
+        actions.loiter_points = self.guided_loiter_points(tick, result, actions, vehicles)
         actions.record = self._record(tick, result, actions)
         return actions
+
+    def guided_loiter_points(
+        self,
+        tick: TickInput,
+        result: PlanResult | None,
+        actions: TickActions,
+        vehicles: Mapping[int, VehicleState],
+    ) -> dict[int, tuple[float, float, float]]:
+        """Where each commanded ArduPilot aircraft's own GUIDED navigation should loiter (DO_REPOSITION,
+        once per tick while it is commanded): on the target estimate x_hat_{k|k} (else the fused
+        measurement), at the altitude the aircraft held when first commanded in this engagement. So
+        when commanding stops (stale detections, disengagement, a daemon stop) its fallback loiter
+        after ArduPlane's 3 s hold is centred on the last known target, not where GUIDED was entered."""
+        for s in [s for s in self._guided_alt_m if self.authority.get(s) is not Authority.CONTROLLED]:
+            del self._guided_alt_m[s]  # released, overridden or disengaged: re-captured next time
+        if self.profile.name != "ardupilot" or self.frame is None or not actions.commands_mav_rad:
+            return {}
+        n = len(tick.sysids)
+        est = None if result is None else result.state_estimate
+        if est is not None and len(est) >= 4 * n + 2 and np.all(np.isfinite(est[4 * n : 4 * n + 2])):
+            east, north = float(est[4 * n]), float(est[4 * n + 1])
+        elif tick.fused_en_m is not None:
+            east, north = float(tick.fused_en_m[0]), float(tick.fused_en_m[1])
+        else:
+            return {}
+        lat, lon, _ = self.frame.geodetic_from_enu(east, north, 0.0)
+        points = {}
+        for s in actions.commands_mav_rad:
+            vs = vehicles.get(s)
+            if s not in self._guided_alt_m and vs is not None and vs.position is not None:
+                self._guided_alt_m[s] = vs.position.alt_m
+            if s in self._guided_alt_m:
+                points[s] = (lat, lon, self._guided_alt_m[s])
+        return points
+
+    def _predict_target(self, tick: TickInput, result: PlanResult | None) -> tuple[int, FloatArray] | None:
+        """The target position at tick k + 1 from the estimate x_hat_{k|k} (position + T_s velocity)."""
+        n = len(tick.sysids)
+        est = None if result is None else result.state_estimate
+        if est is None or n == 0 or len(est) < 4 * n + 4:
+            return None
+        x = np.asarray(est, dtype=np.float64)
+        predicted = x[4 * n : 4 * n + 2] + self.config.planner.sample_period_s * x[4 * n + 2 : 4 * n + 4]
+        return (tick.k + 1, predicted) if np.all(np.isfinite(predicted)) else None
 
     def _record(self, tick: TickInput, result: PlanResult | None, actions: TickActions) -> dict[str, Any]:
         n = len(tick.sysids)
@@ -703,6 +947,7 @@ class TrackerCore:
                 for d in tick.detections
             ],
             "fused_target_en_m": tick.fused_en_m,
+            "target_measured": tick.target_measured,
             "fused_cov_en_m2": tick.fused_cov_m2,
             "state_estimate": est,
             "target_estimate_en_m": None if est is None or len(est) < 4 * n + 2 else est[4 * n : 4 * n + 2],
