@@ -273,7 +273,8 @@ class TrackerCore:
         #: (k, target East-North [m]) predicted for tick k by the plan of tick k - 1
         self._predicted_target: tuple[int, FloatArray] | None = None
         #: per aircraft commanded in GUIDED: the altitude AMSL its guided loiter point holds [m]
-        self._guided_alt_m: dict[int, float] = {}
+        #: height of the detections' ground plane above the origin (the latest) [m]
+        self._ground_up_m = 0.0
         #: per aircraft: its airspeed measurement (one sample per tick) and the estimate held for
         #: the planner (airspeed_for), when planner.airspeeds_mps is not configured
         self._airspeed_estimators = {s: AirspeedEstimator() for s in self.sysids}
@@ -660,6 +661,8 @@ class TrackerCore:
         for s in active:
             _, up = self._uav_paper_state(vehicles[s], None)
             samples = self._height_samples.setdefault(s, collections.deque(maxlen=60))
+            if s in candidates:
+                self._ground_up_m = self._ground_up(candidates[s])
             samples.append(up - (self._ground_up(candidates[s]) if s in candidates else 0.0))
         if len(self.config.planner.altitudes_m) == 0:
             # altitudes from telemetry: average a few ticks of each aircraft first (GPS height is noisy)
@@ -793,7 +796,6 @@ class TrackerCore:
         heading branch are dropped, and the planner session it was in ends, so that nothing is stitched
         across the reboot; the others are re-planned at the next tick from their own window."""
         self.window.drop_aircraft(sysid)
-        self._guided_alt_m.pop(sysid, None)
         self._psi_prev.pop(sysid, None)
         self._applied.pop(sysid, None)
         self._last_team = tuple(s for s in self._last_team if s != sysid)
@@ -882,12 +884,17 @@ class TrackerCore:
     ) -> dict[int, tuple[float, float, float]]:
         """Where each commanded ArduPilot aircraft's own GUIDED navigation should loiter (DO_REPOSITION,
         once per tick while it is commanded): on the target estimate x_hat_{k|k} (else the fused
-        measurement), at the altitude the aircraft held when first commanded in this engagement. So
-        when commanding stops (stale detections, disengagement, a daemon stop) its fallback loiter
-        after ArduPlane's 3 s hold is centred on the last known target, not where GUIDED was entered."""
-        for s in [s for s in self._guided_alt_m if self.authority.get(s) is not Authority.CONTROLLED]:
-            del self._guided_alt_m[s]  # released, overridden or disengaged: re-captured next time
-        if self.profile.name != "ardupilot" or self.frame is None or not actions.commands_mav_rad:
+        measurement), at the altitude the planner flies it at (h_j of its plan, above the detections'
+        ground plane; the point is also TECS's altitude target in GUIDED). So when commanding stops
+        (stale detections, disengagement, a daemon stop) its fallback loiter after ArduPlane's 3 s hold
+        is centred on the last known target, not where GUIDED was entered, and an aircraft taken over
+        at another height (an overshoot of its climb) settles at the height its plan assumes."""
+        if (
+            self.profile.name != "ardupilot"
+            or self.frame is None
+            or not actions.commands_mav_rad
+            or tick.spec is None
+        ):
             return {}
         n = len(tick.sysids)
         est = None if result is None else result.state_estimate
@@ -897,14 +904,11 @@ class TrackerCore:
             east, north = float(tick.fused_en_m[0]), float(tick.fused_en_m[1])
         else:
             return {}
-        lat, lon, _ = self.frame.geodetic_from_enu(east, north, 0.0)
         points = {}
-        for s in actions.commands_mav_rad:
-            vs = vehicles.get(s)
-            if s not in self._guided_alt_m and vs is not None and vs.position is not None:
-                self._guided_alt_m[s] = vs.position.alt_m
-            if s in self._guided_alt_m:
-                points[s] = (lat, lon, self._guided_alt_m[s])
+        for j, s in enumerate(tick.sysids):
+            if s in actions.commands_mav_rad:
+                up = self._ground_up_m + tick.spec.params.altitudes_m[j]
+                points[s] = self.frame.geodetic_from_enu(east, north, up)
         return points
 
     def _predict_target(self, tick: TickInput, result: PlanResult | None) -> tuple[int, FloatArray] | None:

@@ -78,6 +78,12 @@ class ScriptedAircraft:
                         self._send(
                             dialect.MAVLink_command_ack_message(msg.command, dialect.MAV_RESULT_ACCEPTED)
                         )
+                elif kind == "COMMAND_INT":  # DO_REPOSITION of the guided loiter point: ArduPlane acks it
+                    self.commands.append((msg.command, 0))
+                    if self.acks:
+                        self._send(
+                            dialect.MAVLink_command_ack_message(msg.command, dialect.MAV_RESULT_ACCEPTED)
+                        )
                 elif kind == "SET_ATTITUDE_TARGET":
                     q = msg.q
                     roll = math.atan2(2 * (q[0] * q[1] + q[2] * q[3]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
