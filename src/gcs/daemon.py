@@ -550,7 +550,7 @@ class Daemon:
         are re-planned at the next tick), and the authority policy decides on its re-engagement
         (safety.reengage_after_reboot)."""
         self.streamer.stop(sysid)
-        for ev in [*self.core.on_new_boot_session(sysid), *self.core.on_reboot(sysid)]:
+        for ev in self.core.on_new_boot_session(sysid):
             self._event(ev)
 
     def _on_telemetry(self, sysid: int, vs: VehicleState, now: float) -> None:

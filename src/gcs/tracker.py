@@ -322,14 +322,14 @@ class TrackerCore:
         policy = self.config.safety.reengage_after_reboot
         self.authority[sysid] = authority_on_new_boot(current, policy)
         restarted = self.session is not None and sysid in self.session.sysids
-        if restarted:
-            self.session = None
+        self.on_reboot(sysid)  # its window share goes (and the session it was in): nothing stitched
         return [Event(
             "warning",
             "aircraft rebooted (new boot session): "
             + ("acquired again, warm-up and engagement as at start-up" if policy
                else "left alone until an operator engage"),
-            {"sysid": sysid, "authority": self.authority[sysid].value, "plan_restarted": restarted},
+            {"sysid": sysid, "authority": self.authority[sysid].value, "plan_restarted": restarted,
+             "window_dropped": True},
         )]
 
     def mode_request_done(self, sysid: int, confirmed: bool) -> Event:
@@ -684,7 +684,9 @@ class TrackerCore:
                 events.append(
                     Event(
                         "info",
-                        "planner restarted",
+                        # a session replaced (team change, missed tick, reboot), or one started with
+                        # none running (at first, or after the target was lost), seeded with the window
+                        "planner restarted" if session is not None else "planner started",
                         {
                             "sysids": list(team),
                             "previous": [] if session is None else list(session.sysids),

@@ -8,7 +8,6 @@ trajectory: the run logs' commands and the truth logs' states are compared exact
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 
@@ -54,13 +53,14 @@ async def test_held_phase_at_full_speed_gives_the_numbers_of_a_capped_run(tmp_pa
     # Before the daemon holds the clock nothing waits for it: that phase is paced on the wall clock in
     # both runs, at 1x here (the default 5x leaves the daemon 200 ms per tick, which a host at load 13
     # on 2 cores did not always give it). What is compared is the held phase: 2x against as fast as
-    # the daemon answers. The two runs go at the same time (each has its own ports and folder).
+    # the daemon answers. The two runs go one after the other: run at once on 2 cores, each loads the
+    # other's wall-paced phase (a tick of the warm-up then planned with a late aircraft's state).
     def options(rtf: float | None) -> RunOptions:
         return RunOptions(warmup_s=16.0, steady_s=10.0, airframe="kinematic", seeds=(2,),
                           case_timeout_s=300.0, jobs=1, real_time_factor=rtf, unheld_real_time_factor=1.0)
 
     variants = {"default": options(RunOptions().real_time_factor), "capped": options(2.0)}
-    records = await asyncio.gather(*(run_case(CASE, 2, o, tmp_path / name) for name, o in variants.items()))
+    records = [await run_case(CASE, 2, o, tmp_path / name) for name, o in variants.items()]
     outcomes = {name: analyse_run(rec, variants[name], None, draw=False)
                 for name, rec in zip(variants, records, strict=True)}
     for o in outcomes.values():

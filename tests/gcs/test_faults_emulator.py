@@ -95,23 +95,30 @@ async def test_twenty_percent_packet_loss_both_ways(tmp_path: Path) -> None:
     for dropped, total in ((stats.dropped_up, stats.up), (stats.dropped_down, stats.down)):
         assert total >= 200
         assert abs(dropped / total - 0.2) < 4.5 * math.sqrt(0.2 * 0.8 / total), (dropped, total)
-    late = ticks_between(result, 15.0, 50.0)
+    # engagement over this link: each aircraft's GUIDED is confirmed once a DO_SET_MODE and a HEARTBEAT
+    # get through (a lost one costs a retry or a new request at the next tick), after the warm-up
+    confirmed = {e["sysid"]: e["t_s"] for e in reversed(result.events)
+                 if e["what"] == "control mode confirmed by HEARTBEAT"}
+    assert set(confirmed) == {1, 2}
+    engaged_s = max(confirmed.values())
+    assert engaged_s <= 25.0
+    late = ticks_between(result, engaged_s + 1.0, 50.0)
     # a tick whose telemetry is partly lost is still planned (after the tick wait, with the latest
-    # states), so nearly every tick is planned and both aircraft commanded
-    assert len(late) >= 33
+    # states), so nearly every tick from then on is planned and both aircraft commanded
+    assert len(late) >= 0.94 * (50.0 - engaged_s - 1.0)
     assert sum(t["commanded_sysids"] == [1, 2] for t in late) >= 0.9 * len(late)
     # truth: the aircraft stayed in GUIDED (never fell back) and near the target
     for s in (1, 2):
-        assert modes_between(result, s, 15.0, 50.0) == {"GUIDED"}
+        assert modes_between(result, s, engaged_s + 1.0, 50.0) == {"GUIDED"}
     assert max(distances_to_target(result, 15.0, 50.0)) < 200.0
     # lost setpoints are repeated on the wall clock, so once engaged lockstep almost never waits for its
     # timeout (without the repeats about a third of the ticks would: 1 - 0.8^2 of them lose a setpoint).
-    # Engagement over this link costs 1-4 timeouts at ticks 12-15 (a lost mode HEARTBEAT or ACK delays
-    # the first setpoints while the aircraft, already in GUIDED, holds the clock): 16 runs measured.
+    # Engagement over this link costs a few timeouts (a lost mode HEARTBEAT or ACK delays the first
+    # setpoints while the aircraft, already in GUIDED, holds the clock).
     held = [int(e["what"].rsplit(" ", 1)[1]) for e in result.emulator_events()
             if e["what"].startswith("lockstep timeout at tick")]
     assert len(held) == result.emulator.lockstep_timeouts
-    assert sum(k >= 20 for k in held) <= 1, held
+    assert sum(k >= engaged_s + 5.0 for k in held) <= 1, held
     assert len(held) <= 6, held
     assert_common_safety(result)
 

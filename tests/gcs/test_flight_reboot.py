@@ -88,8 +88,9 @@ async def test_a_reboot_at_15_s_uptime_leaves_the_other_commanded_at_every_tick(
         # other aircraft commanded at every one of them
         assert [r["k"] for r in records] == [records[0]["k"] + j for j in range(len(records))]
         assert all(other in r["commanded_sysids"] for r in records)
-        ev = await h.event(lambda e: e["what"] == "aircraft rebooted: its estimation window is dropped")
+        ev = await h.event(lambda e: e["what"].startswith("aircraft rebooted"))
         assert ev["sysid"] == rebooted
+        assert ev["window_dropped"] is True
         # back in the plan once its new boot has a full window of its own
         left_out = [r for r in records if rebooted not in r["sysids"]]
         assert L <= len(left_out) <= L + 3

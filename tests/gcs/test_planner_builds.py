@@ -122,9 +122,10 @@ async def test_a_build_runs_off_the_tick_path_and_ticks_go_on() -> None:
             assert ev["why"] == "start-up"
             records = await h.engage()
             statuses = [r["status"] for r in records]
-            # the planner starts from a reset: a full warm-up, then converged and engaged
-            assert statuses[:8] == ["warming_up"] * 8, statuses
-            assert statuses[8] == "converged"
+            # the built planner is primed with the estimation window kept meanwhile (gcs.window): no
+            # warm-up, converged and engaged at once
+            assert "warming_up" not in statuses, statuses
+            assert statuses[0] == "converged"
             assert records[-1]["commanded_sysids"] == [1, 2]
             assert h.daemon.ticks_dropped == 0
     finally:

@@ -74,7 +74,8 @@ async def test_meta_records_follow_the_planner_flown(tmp_path: Path) -> None:
             await asyncio.sleep(0.05)
         for _ in range(3):
             await h.tick(only=(1,))
-        for _ in range(3):
+        # back: aircraft 2 rejoins the plan once its window is full again (gcs.window)
+        for _ in range(h.config.planner.past_horizon + 3):
             await h.tick()
         config = h.config
     lines = records(run_log)
