@@ -256,33 +256,11 @@ class MavlinkLink:
             CommandRejectedError: ACK with a result other than ACCEPTED.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        lock = self._locks.setdefault(sysid, asyncio.Lock())
-        async with lock:  # one command in flight per vehicle
-            loop = asyncio.get_running_loop()
-            for confirmation in range(retries + 1):
-                fut: asyncio.Future[MavlinkMessage] = loop.create_future()
-                self._acks[(sysid, command)] = fut
-                msg = dialect.MAVLink_command_long_message(sysid, component, command, confirmation, *p)
-                self.stats.commands_sent += 1
-                if confirmation:
-                    self.stats.command_retries += 1
-                self.send(msg, sysid)
-                try:
-                    async with asyncio.timeout(timeout_s):
-                        ack = await fut
-                except TimeoutError:
-                    continue
-                finally:
-                    self._acks.pop((sysid, command), None)
-                if ack.result != dialect.MAV_RESULT_ACCEPTED:
-                    raise CommandRejectedError(
-                        f"system {sysid} rejected command {command} with result {ack.result}", int(ack.result)
-                    )
-                return ack
-            self.stats.command_timeouts += 1
-            raise CommandTimeoutError(
-                f"system {sysid}: no COMMAND_ACK for command {command} after {retries + 1} tries"
-            )
+
+        def attempt(confirmation: int) -> MavlinkMessage:
+            return dialect.MAVLink_command_long_message(sysid, component, command, confirmation, *p)
+
+        return await self._command(sysid, command, attempt, timeout_s, retries)
 
     async def command_int(
         self, msg: MavlinkMessage, *, timeout_s: float = 0.5, retries: int = 0
@@ -290,8 +268,20 @@ class MavlinkLink:
         """Send a COMMAND_INT (``msg``, addressed) and await its COMMAND_ACK; the same message is sent
         again on a timeout (COMMAND_INT has no confirmation field). Raises like :meth:`command_long`."""
         sysid, command = int(msg.target_system), int(msg.command)
+        return await self._command(sysid, command, lambda _: msg, timeout_s, retries)
+
+    async def _command(
+        self,
+        sysid: int,
+        command: int,
+        message_for_attempt: Callable[[int], MavlinkMessage],
+        timeout_s: float,
+        retries: int,
+    ) -> MavlinkMessage:
+        """One command in flight per vehicle: send attempt 0, 1, ... and await the COMMAND_ACK of each
+        for ``timeout_s``."""
         lock = self._locks.setdefault(sysid, asyncio.Lock())
-        async with lock:  # one command in flight per vehicle
+        async with lock:
             loop = asyncio.get_running_loop()
             for attempt in range(retries + 1):
                 fut: asyncio.Future[MavlinkMessage] = loop.create_future()
@@ -299,7 +289,7 @@ class MavlinkLink:
                 self.stats.commands_sent += 1
                 if attempt:
                     self.stats.command_retries += 1
-                self.send(msg, sysid)
+                self.send(message_for_attempt(attempt), sysid)
                 try:
                     async with asyncio.timeout(timeout_s):
                         ack = await fut

@@ -65,7 +65,8 @@ async def test_daemon_feeds_the_planner_what_the_measurement_model_produces(tmp_
     ticks = {t["k"]: t for t in result.ticks}
     planned = [t for t in result.ticks if t["sysids"] == [1, 2] and t["status"] != "no_measurement"]
     # a new session is seeded with its window (gcs.window) right after its reset: those are not ticks
-    seeded = [e["seeded_ticks"] for e in result.events if e["what"] in ("planner started", "planner restarted")]
+    sessions = ("planner started", "planner restarted")
+    seeded = [e["seeded_ticks"] for e in result.events if e["what"] in sessions]
     calls: list[tuple[PlannerSpec, Measurement]] = []
     skip = 0
     for spec_, m in recorded:
