@@ -65,6 +65,10 @@ async def run_closed_loop(
         "--lockstep",
         "--rtf",
         "max",
+        # until both aircraft are in GUIDED nothing holds the clock: paced, so that a loaded host's
+        # daemon is not outrun by the warm-up (it then misses ticks), as the experiments' default
+        "--rtf-unheld",
+        "5",
         "--duration",
         str(duration_s),
         "--aircraft-port",
