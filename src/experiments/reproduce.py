@@ -48,6 +48,10 @@ class RunPlan:
         return f"{self.planner} {self.case.name} seed {self.seed}"
 
 
+#: how far apart the daemon's and the payload's origins may be on SITL (the aircraft's homes) [m]
+SITL_MAX_ORIGIN_OFFSET_M = 1000.0
+
+
 def plan_runs(cases: Sequence[CaseSpec], seeds: Sequence[int], planners: Sequence[str]) -> list[RunPlan]:
     return [RunPlan(c, s, p) for p in planners for c in cases for s in seeds]
 
@@ -59,7 +63,11 @@ def analyse_run(
     truth = read_truth_log(record.paths.truth_log)
     run = read_run_log(record.paths.run_log)
     window = SteadyWindow(options.warmup_s + record.window_offset_s, options.steady_s)
-    aligned = align(truth, run, window)
+    # SITL aircraft have homes of their own (the launcher spreads them), and the daemon takes its
+    # origin from the HOME_POSITION it gets first: the truth is carried into that frame exactly
+    # (pymap3d), so the tolerance is the team's spread, not the emulator's single world origin
+    max_offset_m = SITL_MAX_ORIGIN_OFFSET_M if options.autopilot == "arduplane-sitl" else 1.0
+    aligned = align(truth, run, window, max_offset_m)
     tracking, compute = case_metrics(aligned)
     figures: tuple[Path, ...] = ()
     if draw and figures_dir is not None:
