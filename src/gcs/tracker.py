@@ -873,7 +873,7 @@ class TrackerCore:
             | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
         )
         self._predicted_target = self._predict_target(tick, result)
-        actions.loiter_points = self.guided_loiter_points(tick, result, actions, vehicles)
+        actions.loiter_points = self.guided_loiter_points(tick, result, actions)
         actions.record = self._record(tick, result, actions)
         return actions
 
@@ -882,7 +882,6 @@ class TrackerCore:
         tick: TickInput,
         result: PlanResult | None,
         actions: TickActions,
-        vehicles: Mapping[int, VehicleState],
     ) -> dict[int, tuple[float, float, float]]:
         """Where each commanded ArduPilot aircraft's own GUIDED navigation should loiter (DO_REPOSITION,
         once per tick while it is commanded): on the target estimate x_hat_{k|k} (else the fused
