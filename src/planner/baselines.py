@@ -129,7 +129,7 @@ class _TargetKalmanFilter:
         cov = a @ self.covariance @ a.T + self.accel_std_mps2**2 * (b @ b.T)
         innovation_cov = c @ cov @ c.T + covariance_m2
         gain = np.linalg.solve(innovation_cov, c @ cov).T
-        mean = mean + gain @ (position_m - c @ mean)
+        mean = np.asarray(mean + gain @ (position_m - c @ mean), dtype=np.float64)
         # Joseph form: stays symmetric positive definite
         i_kc = np.eye(4) - gain @ c
         cov = i_kc @ cov @ i_kc.T + gain @ covariance_m2 @ gain.T

@@ -6,10 +6,10 @@ project's launcher takes two SITL aircraft off into a loiter at 40 / 45 m, the p
 ground target (7.5 m/s East after a warm-up) and the cameras, and the daemon (in this process, real
 UDP on loopback) engages. The tests run in order on that one flight: connection and origin,
 engagement in GUIDED, roll setpoints honoured, TECS holding altitude, bounded tracking over >= 120
-simulated seconds, an operator's mode change, stale detections, and a killed and restarted
-autopilot. Each check reads the autopilot's own messages on the launcher's port (SERIAL2), never the
-daemon's view of them. Bounds are on vehicle time; waits are on conditions with wall bounds that
-scale with the speed-up.
+simulated seconds, an operator's mode change, stale detections, the cameras switched to MQTT (a real
+broker between payload and daemon), and a killed and restarted autopilot. Each check reads the
+autopilot's own messages on the launcher's port (SERIAL2), never the daemon's view of them. Bounds
+are on vehicle time; waits are on conditions with wall bounds that scale with the speed-up.
 """
 
 from __future__ import annotations
@@ -28,12 +28,14 @@ import pytest_asyncio
 from sitl_kit import SITL_PATHS, SPEEDUP, STEP_TIMEOUT_SCALE, requires_sitl
 
 from autopilot_sim.sitl import MODE_GUIDED, MODE_LOITER, SitlAircraftConfig, SitlTeam, SitlTeamConfig
+from autopilot_sim.sitl.mqtt_cameras import MqttBroker
 from autopilot_sim.sitl.payload import Payload, PayloadConfig
 from autopilot_sim.world import TargetConfig
 from experiments.sitl import SITL_ALTITUDES_M, gcs_overrides_for_sitl, sitl_team_defaults
 from gcs.config import GcsConfig, LinkConfig
 from gcs.daemon import Daemon
 from mavlink_io import dialect
+from mqtt_broker import running_broker
 
 pytestmark = [
     pytest.mark.sitl,
@@ -135,6 +137,12 @@ async def flight(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Flig
     assert not isinstance(SITL_PATHS, str)
     binary, defaults = SITL_PATHS
     run_dir = tmp_path_factory.mktemp("sitl")
+    async with running_broker() as broker_port:
+        async for f in _fly(run_dir, binary, defaults, broker_port):
+            yield f
+
+
+async def _fly(run_dir: Any, binary: Any, defaults: Any, broker_port: int) -> AsyncIterator[Flight]:
     overrides = gcs_overrides_for_sitl(SPEEDUP)
     config = GcsConfig(link=LinkConfig(listen=("127.0.0.1:0",))).with_overrides(
         {
@@ -143,6 +151,7 @@ async def flight(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Flig
             # a solve that overruns its wall budget on a loaded host falls back to the previous plan
             # (the paper's rule); the product's latch after 5 in a row would end the whole flight
             "safety": {"max_consecutive_failures": 1_000_000},
+            "mqtt": {"enabled": True, "port": broker_port, "topic_prefix": "sitl"},
         }
     )
     daemon = Daemon(config)
@@ -173,6 +182,7 @@ async def flight(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Flig
             speedup=SPEEDUP,
             send_detections=False,
             truth_log=run_dir / "truth.jsonl",
+            mqtt=MqttBroker(port=broker_port, topic_prefix="sitl"),
         )
     )
     await payload.start()
@@ -363,6 +373,30 @@ async def test_stale_detections_stop_all_commanding_and_arduplane_flies_its_own_
         assert flight.mode(s) == MODE_GUIDED
     flight.payload.send_detections = True
     await flight.wait("commanding resumes", lambda: set(flight.daemon.streamer.sysids) == {1, 2}, 60.0)
+
+
+async def test_detections_over_mqtt_keep_both_aircraft_commanded(flight: Flight) -> None:
+    await flight.both_tracking()
+    assert flight.daemon.mqtt is not None
+    flight.payload.detections_via = "mqtt"
+    t_switch = flight.ref_now_s()
+
+    def fed_by_mqtt() -> list[dict[str, Any]]:
+        return [r for r in flight.engaged_ticks(t_switch + 1.0)
+                if r["detections"] and {d["source"] for d in r["detections"]} == {"mqtt"}]
+
+    try:
+        await flight.wait("15 engaged ticks fed only by MQTT detections",
+                          lambda: len(fed_by_mqtt()) >= 15, 20.0)
+    finally:
+        flight.payload.detections_via = "mavlink"
+    ticks = fed_by_mqtt()
+    assert all(set(r["commanded_sysids"]) == {1, 2} for r in ticks), "a tick without setpoints"
+    # both cameras are heard (each detection names its aircraft, on that aircraft's boot clock)
+    assert {d["sysid"] for r in ticks for d in r["detections"]} == {1, 2}
+    errs = [e for t, _, e in flight.truth if e is not None and ticks[0]["t_s"] <= t <= ticks[-1]["t_s"]]
+    assert errs
+    assert statistics.fmean(errs) <= 15.0, f"mean estimation error {statistics.fmean(errs):.1f} m"
 
 
 async def test_a_killed_and_restarted_autopilot_is_reacquired(flight: Flight) -> None:

@@ -44,7 +44,8 @@ from autopilot_sim.sitl.measured import (
     SITL_AIRSPEED_MIN_MPS,
     SITL_ROLL_TIME_CONSTANT_S,
 )
-from autopilot_sim.sitl.payload import Payload, PayloadConfig
+from autopilot_sim.sitl.mqtt_cameras import MqttBroker
+from autopilot_sim.sitl.payload import DETECTION_TRANSPORTS, Payload, PayloadConfig
 from autopilot_sim.world import TargetConfig, wind_from_speed_direction
 from mavlink_io import AddressError, parse_address
 
@@ -110,6 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--camera-rate", type=float, default=5.0, metavar="HZ")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--truth-log", type=Path, metavar="PATH")
+    g.add_argument("--detections", choices=DETECTION_TRANSPORTS, default="mavlink",
+                   help="how the cameras deliver: CAMERA_TRACKING_GEO_STATUS from compid 100, or JSON on "
+                        "the MQTT broker's <prefix>/detections (docs/MQTT.md)")
+    g.add_argument("--mqtt-broker", default="127.0.0.1:1883", metavar="HOST:PORT",
+                   help="the broker for --detections mqtt")
+    g.add_argument("--mqtt-topic-prefix", default="gcs", metavar="PREFIX",
+                   help="the daemon's mqtt.topic_prefix")
     g = p.add_argument_group("run")
     g.add_argument("--gcs", default="127.0.0.1:14550", metavar="HOST:PORT", help="the daemon's address")
     g.add_argument("--duration", type=float, metavar="S", help="simulated seconds after the hand-over")
@@ -162,11 +170,19 @@ def _config(args: argparse.Namespace) -> _Run:
         sysid=args.target_sysid,
     )  # fmt: skip
     wind = wind_from_speed_direction(args.wind_speed, args.wind_from_deg).steady_ned_mps
+    mqtt = None
+    if args.detections == "mqtt":
+        try:
+            host, port = parse_address(args.mqtt_broker)
+        except AddressError as exc:
+            raise SitlError(f"--mqtt-broker: {exc}") from exc
+        mqtt = MqttBroker(host=host, port=port, topic_prefix=args.mqtt_topic_prefix)
     payload = PayloadConfig(
         sysids=tuple(a.sysid for a in aircraft), origin=origin, gcs=gcs,
         target=dataclasses.replace(target, behaviour="constant-velocity", speed_mps=0.0, log_path=None),
         speedup=args.speedup, camera_rate_hz=args.camera_rate, seed=args.seed, truth_log=args.truth_log,
         wind_ned_mps=wind, roll_time_constant_s=SITL_ROLL_TIME_CONSTANT_S, send_detections=False,
+        detections_via=args.detections, mqtt=mqtt,
     )  # fmt: skip
     return _Run(team, payload, target, args.target_start_s, args.duration, args.keep_logs)
 

@@ -22,7 +22,9 @@ as a companion computer and the outside world would:
 * **Cameras.** At ``camera_rate_hz`` of each aircraft's own clock, :class:`GimbalCamera` geolocates the
   target from the aircraft's TRUE pose with the paper's eq. (6) noise drawn per frame (Table 1 sigmas)
   and the result goes to the daemon as CAMERA_TRACKING_GEO_STATUS from component 100 of the aircraft's
-  sysid, from the payload's own UDP socket (also a camera HEARTBEAT at 1 Hz).
+  sysid, from the payload's own UDP socket (also a camera HEARTBEAT at 1 Hz); or, with
+  ``detections_via="mqtt"``, as JSON on the broker's ``<prefix>/detections`` stamped with the
+  aircraft's boot clock (:mod:`autopilot_sim.sitl.mqtt_cameras`).
 * **Truth log.** The emulator's format (:mod:`autopilot_sim.truthlog`): aircraft and target at 10 Hz of
   reference time, every detection; the wind is the SIM_WIND_SPD / SIM_WIND_DIR the launcher set.
 """
@@ -46,12 +48,13 @@ from autopilot_sim.mavlink.target import TargetEndpoint
 from autopilot_sim.messages import AircraftState, Detection, TargetState
 from autopilot_sim.navigation import SIGMA_ALTITUDE_M, SIGMA_EULER_RAD, SIGMA_POSITION_M
 from autopilot_sim.sitl.link import SitlLink
+from autopilot_sim.sitl.mqtt_cameras import MqttBroker, MqttCameras
 from autopilot_sim.target import TargetBehaviour
 from autopilot_sim.truthlog import TruthLog
 from autopilot_sim.world import TargetConfig, make_target_behaviour
 from mavlink_io import Address, MavlinkCodec, MavlinkMessage, TransportClosedError, UdpTransport, dialect
 
-__all__ = ["ARDUPLANE_MODE_NAMES", "Payload", "PayloadConfig", "ReferenceClock"]
+__all__ = ["ARDUPLANE_MODE_NAMES", "DETECTION_TRANSPORTS", "Payload", "PayloadConfig", "ReferenceClock"]
 
 _log = logging.getLogger("autopilot_sim.sitl.payload")
 
@@ -64,6 +67,13 @@ _TRUTH_PERIOD_MS = 100
 _REBOOT_JUMP_MS = 2000
 _CAMERA_COMPONENT = 100
 _PAYLOAD_SYSID = 251
+#: How the cameras deliver detections to the daemon.
+DETECTION_TRANSPORTS = ("mavlink", "mqtt")
+
+
+def _check_transport(transport: str, have_broker: bool) -> None:
+    require(transport in DETECTION_TRANSPORTS, f"detections go by {DETECTION_TRANSPORTS}, not {transport!r}")
+    require(transport != "mqtt" or have_broker, "detections via MQTT need a broker")
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +92,9 @@ class PayloadConfig:
         truth_log: JSON Lines truth log path, or None.
         wind_ned_mps: the simulated wind (blowing towards, NED) [m/s], for the truth log.
         roll_time_constant_s: the aircraft's identified roll time constant, for the truth log's meta.
-        send_detections: send CAMERA_TRACKING_GEO_STATUS (False: cameras silent, truth still logged).
+        send_detections: send the detections (False: cameras silent, truth still logged).
+        detections_via: ``mavlink`` (CAMERA_TRACKING_GEO_STATUS from compid 100) or ``mqtt``.
+        mqtt: the broker for ``detections_via="mqtt"`` (also allows switching to it at run time).
         host: local address of every socket.
     """
 
@@ -98,6 +110,8 @@ class PayloadConfig:
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     roll_time_constant_s: float | None = None
     send_detections: bool = True
+    detections_via: str = "mavlink"
+    mqtt: MqttBroker | None = None
     host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
@@ -106,6 +120,7 @@ class PayloadConfig:
         require(0.1 <= self.speedup <= 100.0, "payload speedup must be in [0.1, 100]")
         require(0.1 <= self.camera_rate_hz <= 50.0, "camera rate must be in [0.1, 50] Hz")
         require(self.camera_rate_hz <= self.pose_rate_hz <= 100.0, "pose rate must be in [camera rate, 100]")
+        _check_transport(self.detections_via, self.mqtt is not None)
 
 
 class ReferenceClock:
@@ -208,6 +223,8 @@ class Payload:
         self._next_target_truth_ms: float | None = None
         self.detections_sent = 0
         self.send_detections = config.send_detections
+        self._detections_via = config.detections_via
+        self.mqtt_cameras = None if config.mqtt is None else MqttCameras(config.mqtt)
         self._daemon_address: Address = config.gcs
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -231,6 +248,16 @@ class Payload:
         now = self.clock.now_ms(time.monotonic())
         if now is not None:
             self._advance_target(now)
+
+    @property
+    def detections_via(self) -> str:
+        """``mavlink`` or ``mqtt``: how the cameras deliver (may be switched while running)."""
+        return self._detections_via
+
+    @detections_via.setter
+    def detections_via(self, transport: str) -> None:
+        _check_transport(transport, self.mqtt_cameras is not None)
+        self._detections_via = transport
 
     def reference_time_s(self) -> float | None:
         """The reference clock now [s] (None before the first aircraft has been heard)."""
@@ -260,6 +287,8 @@ class Payload:
             self.truth = TruthLog(cfg.truth_log, self._meta())
         self._tasks.append(loop.create_task(self._companion_loop(), name="payload-companion-rx"))
         self._tasks.append(loop.create_task(self._housekeeping(), name="payload-housekeeping"))
+        if self.mqtt_cameras is not None:
+            self._tasks.append(loop.create_task(self.mqtt_cameras.run(), name="payload-mqtt-cameras"))
 
     def _meta(self) -> dict[str, object]:
         c = self.config
@@ -290,6 +319,8 @@ class Payload:
         }
 
     async def stop(self) -> None:
+        if self.mqtt_cameras is not None:
+            self.mqtt_cameras.close()
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -335,7 +366,7 @@ class Payload:
             return
         hb = self.target_endpoint.heartbeat()
         self._companion.send_to(self._target_codec.pack(hb), self._daemon_address)
-        if not self.send_detections:
+        if not self.send_detections or self._detections_via != "mavlink":
             return
         for sysid, a in self._aircraft.items():
             if a.state is None:
@@ -432,12 +463,17 @@ class Payload:
         if self.truth is not None:
             self.truth.detection(ref_ms * 1e-3, a.sysid, det)
         if self.send_detections:
-            self._send_detection(a.sysid, det)
+            self._send_detection(a.sysid, det, time_boot_ms)
 
-    def _send_detection(self, sysid: int, det: Detection) -> None:
+    def _send_detection(self, sysid: int, det: Detection, time_boot_ms: int) -> None:
+        lat, lon, alt = self.geodetic.to_geodetic(det.north_m, det.east_m, det.down_m)
+        if self._detections_via == "mqtt":
+            assert self.mqtt_cameras is not None
+            self.mqtt_cameras.publish(sysid, time_boot_ms, lat, lon, alt)
+            self.detections_sent += 1
+            return
         if self._companion is None:
             return
-        lat, lon, alt = self.geodetic.to_geodetic(det.north_m, det.east_m, det.down_m)
         nan = math.nan
         msg = dialect.MAVLink_camera_tracking_geo_status_message(
             dialect.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, round(lat * 1e7), round(lon * 1e7), alt,
