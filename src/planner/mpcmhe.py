@@ -55,7 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.cost import condensed_cost
-from planner.minmax import CompileMode, MinMaxProblem, MinMaxResult, MinMaxSettings, MinMaxStatus, _Evaluator
+from planner.minmax import CompileMode, Evaluator, MinMaxProblem, MinMaxResult, MinMaxSettings, MinMaxStatus
 from planner.models import (
     accel_set_constraints,
     problem_coefficients,
@@ -199,7 +199,7 @@ class MpcMheProblem:
         traj = ca.Function("traj", [u, z, p], [ca.densify(ca.horzcat(*states).T), cost])
         # buffer interface (no DM conversions: ~10x faster than traj(u, z, p)); its buffers are
         # shared, so calls are serialised (a problem may be shared by several controllers)
-        self._traj = _Evaluator(traj)
+        self._traj = Evaluator(traj)
         self._traj_lock = threading.Lock()
 
     @property
