@@ -16,11 +16,11 @@ Newton's step is taken in condensed form: d_lam = mu/F - lam - diag(lam/F) J dv 
 Inertia control makes the iteration seek a *local saddle* rather than any stationary point: W_zz must
 be negative definite (Cholesky of -W_zz) and the Schur complement W_uu - W_uz W_zz^-1 W_zu positive
 definite (a second Cholesky); these factors also solve the system. A failed factorisation grows the
-offending eps by ``eps_growth`` and refactors; after a success each eps shrinks. A point is reported
+offending eps tenfold and refactors; after a success each eps shrinks. A point is reported
 converged only when the gradient of L, the complementarity and both eps are small, i.e. the
 (barrier-augmented) second-order conditions of a local min-max hold there without regularisation.
 
-Wrong inertia is corrected by modified Newton steps rather than by shifts alone (defaults; an eps
+Wrong inertia is corrected by modified Newton steps rather than by shifts alone (an eps
 shift gives a zero step at an exactly stationary point that is not a saddle, and the barrier path of
 a problem whose maxima lie on the boundary, e.g. the MPC/MHE of eq. 11 with Table 1's lambda_d,
 bifurcates away from the interior):
@@ -31,20 +31,20 @@ bifurcates away from the interior):
   plus pure negative-curvature trials along the top eigenvector up to the linearised boundary (these
   still move at an exactly stationary point); the best trial that increases phi and keeps F > 0
   wins; the moved constraints' multipliers keep their products lam F;
-* min player (``modify_schur``): when the Schur complement is not positive definite its eigenvalues
+* min player: when the Schur complement is not positive definite its eigenvalues
   are flipped and floored in the factorisation (the step is then a descent direction of the reduced
   problem); the size of the flip counts as eps_u in the convergence test.
 
 The step is the fraction-to-boundary step on the linearised constraints (primal) and on the
-multipliers (dual, its own length: ``separate_dual_step``), limited further for curved constraints
-by the root of their quadratic model along the step (one evaluation at the full step) after up to
-``second_order_corrections`` second-order corrections (without them a nearly active concave
-constraint, such as the target's speed bound, jams the step along its tangent), then halved until the
-true constraints are strictly positive. The barrier parameter follows either the monotone rule of the
-notes ("monotone") or a Mehrotra-style predictor ("predictor", default): W does not depend on mu, so
-the affine (mu = 0) direction and the mu direction come from one factorisation. ``deadline`` is
-checked at every iteration, including inside the inertia-correction loop, so a solve ends at most
-about one iteration after it.
+multipliers (dual, its own length), limited further for curved constraints by the root of their
+quadratic model along the step (one evaluation at the full step) after one second-order correction
+(without it a nearly active concave constraint, such as the target's speed bound, jams the step along
+its tangent), then halved until the true constraints are strictly positive. The barrier parameter
+follows either a monotone rule (mu -> min(0.2 mu, mu^1.5) after a long step close to the path,
+"monotone") or a Mehrotra-style predictor ("predictor", default): W does not depend on mu, so the
+affine (mu = 0) direction and the mu direction come from one factorisation. ``deadline`` is checked
+before every iteration and inside the inertia-correction loop, so a solve ends at most about one
+iteration after it.
 
 Build once, solve many: :class:`MinMaxProblem` takes CasADi SX expressions, builds one CasADi Function
 returning (f, grad f, F, J, hess L) and one returning F, optionally compiles them to C with the system

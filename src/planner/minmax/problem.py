@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Literal
 
 import casadi as ca
@@ -20,14 +21,86 @@ from planner.minmax.kernels import Kernels
 from planner.minmax.linalg import chol, chol_inplace, trsolve
 from planner.minmax.settings import MinMaxResult, MinMaxSettings, MinMaxStatus
 
-__all__ = ["CompileMode", "MinMaxProblem"]
+__all__ = [
+    "CURVATURE_BACKTRACKS",
+    "CURVATURE_SHIFT_FACTOR",
+    "CURVATURE_STEP_MAX",
+    "EPS_GROWTH",
+    "EPS_INITIAL",
+    "FRACTION_TO_BOUNDARY",
+    "MAX_BACKTRACKS",
+    "MAX_INERTIA_TRIES",
+    "MU_MIN",
+    "CompileMode",
+    "MinMaxProblem",
+]
 
 FloatArray = NDArray[np.float64]
 CompileMode = Literal["auto", "c", "none"]
 
 
+#: floor of the barrier parameter
+MU_MIN = 1e-10
+#: smallest non-zero eps tried when a factorisation fails
+EPS_INITIAL = 1e-9
+#: factor applied to an eps after a failed factorisation
+EPS_GROWTH = 10.0
+#: factorisation attempts per iteration (then INERTIA_FAILURE)
+MAX_INERTIA_TRIES = 30
+#: tau of the fraction-to-boundary rule (primal and dual lengths)
+FRACTION_TO_BOUNDARY = 0.99
+#: halvings of the step to restore strict feasibility (then LINE_SEARCH_FAILURE)
+MAX_BACKTRACKS = 40
+#: longest negative-curvature trial of a curvature step (the variables' units; the
+#: fraction-to-boundary length is used when shorter)
+CURVATURE_STEP_MAX = 2.0
+#: halvings of each curvature-step trial (a trial shorter than 1/256 of its first length is not worth
+#: the merit evaluations)
+CURVATURE_BACKTRACKS = 8
+#: s / ev_top of the "shift" curvature modification (> 1)
+CURVATURE_SHIFT_FACTOR = 1.5
+
+#: the factors of W: (L_z of -W_zz + eps_z I, L_z^-1 W_zu, L_s of the Schur complement), None where a
+#: player has no variables
+_Factors = tuple[FloatArray | None, FloatArray | None, FloatArray | None]
+
+
+@dataclass(slots=True)
+class _Iterate:
+    """The state of one solve between iterations."""
+
+    v: FloatArray
+    lam: FloatArray
+    mu: float
+    record: bool
+    eps_u: float = 0.0
+    eps_z: float = 0.0
+    iteration: int = 0
+    #: consecutive max-player curvature steps
+    curv_run: int = 0
+    grad_norm: float = math.inf
+    comp: float = math.inf
+    history: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class _Linearisation:
+    """The problem at the current iterate (arrays in the problem's buffers, valid for one iteration)."""
+
+    f_value: float
+    g: FloatArray
+    big_f: FloatArray
+    jac: FloatArray
+    #: lam / F and 1 / F
+    dscale: FloatArray
+    inv_f: FloatArray
+    #: hess L - J^T S diag(lam / F) J, without eps
+    w_mat: FloatArray
+
+
 def _step_length(r_f: float, r_lam: float, tau: float, use_f: bool, use_lam: bool) -> float:
-    """tau times the largest alpha in (0, 1/tau] within the boundary ratios used (see ``_max_step``)."""
+    """tau times the largest alpha in (0, 1/tau] within the boundary ratios used: ``r_f`` of the
+    linearised constraints F + alpha J dv >= 0, ``r_lam`` of the multipliers lam + alpha dlam >= 0."""
     alpha = 1.0 / tau
     if use_f:
         alpha = min(alpha, r_f)
@@ -120,7 +193,6 @@ class MinMaxProblem:
         self._kern.register(self._sign, self._hess_raw, self._cons.outputs[0])
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
-        self._schur_nc: FloatArray | None = None
         self._lz_memo: tuple[float, FloatArray | None] | None = None
 
     def _init_structure(self, jac_rows: NDArray[np.intp], jac_cols: NDArray[np.intp], m: int) -> None:
@@ -258,248 +330,285 @@ class MinMaxProblem:
         lam0: FloatArray | None,
         record: bool,
     ) -> MinMaxResult:
+        """The iteration: linearise; stop if first-order acceptance holds; a max-player curvature step
+        when W_zz has the wrong inertia; otherwise the inertia-controlled factorisation, the
+        convergence test and a Newton step (direction, step length, backtracking, update)."""
         t_start = time.perf_counter()
+        it = self._start(u0, z0, p, st, lam0, record)
+        if it is None:
+            m = self.n_fu + self.n_fz
+            v = np.concatenate([np.asarray(u0, float).reshape(-1), np.asarray(z0, float).reshape(-1)])
+            return self._result(MinMaxStatus.INFEASIBLE_START, v, np.ones(m), p, 0, math.inf, math.inf,
+                                0.0, 0.0, st.mu_initial, t_start, [])
+        while True:
+            lin = self._linearise(it, p)
+            if lin is None:
+                status = MinMaxStatus.NON_FINITE
+                break
+            if (st.acceptance == "first_order" and it.grad_norm <= st.gradient_tolerance
+                    and it.comp <= st.complementarity_tolerance):
+                # first-order stationary: stop here, and say whether the inertia holds without more
+                # regularisation than the strict test allows (then it is also a verified local min-max)
+                tol = st.eps_tolerance
+                verified = self._factor(lin.w_mat, tol, tol)[0] is not None
+                status = MinMaxStatus.CONVERGED if verified else MinMaxStatus.STATIONARY
+                break
+            if self._max_player_inertia_wrong(lin, it, st):
+                stop = self._out_of_budget(it, st)
+                if stop is None and st.curvature_run_limit and it.curv_run >= st.curvature_run_limit:
+                    stop = MinMaxStatus.CURVATURE_STALL
+                if stop is not None:
+                    status = stop
+                    break
+                if self._take_curvature_step(lin, it, p, st):
+                    continue
+            factored = self._factor_with_inertia_control(lin.w_mat, it, st)
+            if isinstance(factored, MinMaxStatus):
+                status = factored
+                break
+            factors, u_mod = factored
+            it.curv_run = 0
+            if record:
+                it.history.append((it.grad_norm, it.comp, it.mu, math.nan, max(it.eps_u, it.eps_z, u_mod)))
+            if (it.grad_norm <= st.gradient_tolerance and it.comp <= st.complementarity_tolerance
+                    and max(it.eps_u, it.eps_z, u_mod) <= st.eps_tolerance):
+                status = MinMaxStatus.CONVERGED
+                break
+            stop = self._out_of_budget(it, st)
+            if stop is not None:
+                status = stop
+                break
+            it.iteration += 1
+            if not self._newton_step(lin, factors, it, p, st):
+                status = MinMaxStatus.LINE_SEARCH_FAILURE
+                break
+        return self._result(status, it.v, it.lam, p, it.iteration, it.grad_norm, it.comp, it.eps_u, it.eps_z,
+                            it.mu, t_start, it.history,
+                            first_order=(it.grad_norm <= st.gradient_tolerance
+                                         and it.comp <= st.complementarity_tolerance))
+
+    # -- the steps of an iteration --------------------------------------------------------------
+
+    def _start(self, u0: FloatArray, z0: FloatArray, p: FloatArray, st: MinMaxSettings,
+               lam0: FloatArray | None, record: bool) -> _Iterate | None:
+        """The first iterate: (u0, z0) with the warm-start multipliers if they are usable, else
+        lam = mu0 / F; None if (u0, z0) is not strictly feasible."""
         nu, nz = self.n_u, self.n_z
         m = self.n_fu + self.n_fz
-        sign = self._sign
-        kern = self._kern
         v = np.concatenate([np.asarray(u0, float).reshape(-1), np.asarray(z0, float).reshape(-1)])
         if v.shape != (nu + nz,):
             raise InvalidParameterError(f"u0, z0 must have lengths {nu}, {nz}")
-        history: list[tuple[float, float, float, float, float]] = []
-        eps_u = 0.0
-        eps_z = 0.0
         mu = st.mu_initial
         big_f = self._cons(v, p)[0].copy()
         if m and not np.all(big_f > 0.0):
-            return self._result(MinMaxStatus.INFEASIBLE_START, v, np.ones(m), p, 0, math.inf, math.inf,
-                                eps_u, eps_z, mu, t_start, history)
+            return None
         if lam0 is not None and np.shape(lam0) == (m,) and np.all(np.asarray(lam0) > 0.0):
             lam = np.array(lam0, dtype=np.float64)
         else:
             lam = mu / big_f if m else np.zeros(0)
-        grad_norm = math.inf
-        comp = math.inf
-        status = MinMaxStatus.MAX_ITERATIONS
-        iteration = 0
-        escapes = 0
-        escaped_last = False
-        curv_run = 0
-        while True:
-            out = self._kkt(v, lam, p)
-            # copies (the evaluator's outputs are overwritten by the next call) in persistent buffers,
-            # valid until the next iteration
-            g = self._g_buf
-            np.copyto(g, out[1])
-            big_f = self._f_buf
-            np.copyto(big_f, out[2])
-            jac = self._jac_buf
-            np.copyto(jac, out[3])
-            hess = out[4]  # read only (W is formed in its own buffer) before the next kkt evaluation
-            s_lam = sign * lam
-            grad_l = np.add(g, np.matmul(jac.T, s_lam, out=self._gl_buf), out=self._gl_buf)
-            if m and grad_l.size:
-                # dscale = lam / F, sd = S dscale, inv_f = 1 / F into their buffers, and the norms
-                dscale, inv_f = self._dscale_buf, self._inv_f_buf
-                grad_norm, comp, hess_ok = kern.top(lam, big_f, sign, grad_l, self._hess_raw, dscale,
-                                                    self._sd_buf, inv_f)
+        return _Iterate(v=v, lam=lam, mu=mu, record=record)
+
+    def _linearise(self, it: _Iterate, p: FloatArray) -> _Linearisation | None:
+        """Evaluate f, grad f, F, J and hess L at the iterate, the norms of the convergence test (into
+        ``it``), lam / F, 1 / F and the condensed matrix W (without eps); None if anything is not
+        finite."""
+        m = self.n_fu + self.n_fz
+        sign = self._sign
+        lam = it.lam
+        out = self._kkt(it.v, lam, p)
+        # copies (the evaluator's outputs are overwritten by the next call) in persistent buffers,
+        # valid until the next iteration
+        g = self._g_buf
+        np.copyto(g, out[1])
+        big_f = self._f_buf
+        np.copyto(big_f, out[2])
+        jac = self._jac_buf
+        np.copyto(jac, out[3])
+        hess = out[4]  # read only (W is formed in its own buffer) before the next kkt evaluation
+        s_lam = sign * lam
+        grad_l = np.add(g, np.matmul(jac.T, s_lam, out=self._gl_buf), out=self._gl_buf)
+        if m and grad_l.size:
+            # dscale = lam / F, sd = S dscale, inv_f = 1 / F into their buffers, and the norms
+            dscale, inv_f = self._dscale_buf, self._inv_f_buf
+            it.grad_norm, it.comp, hess_ok = self._kern.top(lam, big_f, sign, grad_l, self._hess_raw, dscale,
+                                                            self._sd_buf, inv_f)
+        else:
+            it.grad_norm = float(np.abs(grad_l).max()) if grad_l.size else 0.0
+            it.comp = float((lam * big_f).max()) if m else 0.0
+            hess_ok = bool(np.isfinite(hess).all())
+            dscale = lam / big_f if m else np.zeros(0)
+            inv_f = 1.0 / big_f if m else np.zeros(0)
+            np.multiply(sign, dscale, out=self._sd_buf)
+        if not (math.isfinite(it.grad_norm) and math.isfinite(it.comp) and hess_ok):
+            return None
+        w_mat = self._condensed(hess, jac, self._sd_buf) if m else hess
+        self._lz_memo = None  # a new W: no factor of its -W_zz yet
+        return _Linearisation(f_value=float(out[0][0]), g=g, big_f=big_f, jac=jac, dscale=dscale, inv_f=inv_f,
+                              w_mat=w_mat)
+
+    def _past_deadline(self, st: MinMaxSettings) -> bool:
+        """The solve's one deadline test (``MinMaxSettings.deadline``, on time.perf_counter())."""
+        return st.deadline is not None and time.perf_counter() > st.deadline
+
+    def _out_of_budget(self, it: _Iterate, st: MinMaxSettings) -> MinMaxStatus | None:
+        """MAX_ITERATIONS or TIME_LIMIT if no further iteration may start, else None."""
+        if it.iteration >= st.max_iterations:
+            return MinMaxStatus.MAX_ITERATIONS
+        if self._past_deadline(st):
+            return MinMaxStatus.TIME_LIMIT
+        return None
+
+    def _max_player_inertia_wrong(self, lin: _Linearisation, it: _Iterate, st: MinMaxSettings) -> bool:
+        """True if a max-player curvature step is due: curvature steps are on and W_zz + eps_tolerance I
+        is not negative definite."""
+        # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
+        # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
+        zz_ok = (bool(self.n_z) and it.eps_z <= st.eps_tolerance
+                 and self._neg_wzz_factor(lin.w_mat, it.eps_z) is not None)
+        return bool(st.curvature_steps and self.n_z and self.n_fz and not zz_ok
+                    and self._zz_wrong(lin.w_mat, st.eps_tolerance))
+
+    def _take_curvature_step(self, lin: _Linearisation, it: _Iterate, p: FloatArray,
+                             st: MinMaxSettings) -> bool:
+        """Move the max player by :meth:`_curvature_step_z`; False if no trial point improved its merit
+        (the iteration then goes on with the regularised joint step)."""
+        step = self._curvature_step_z(it.v, it.lam, p, lin.f_value, lin.g, lin.big_f, lin.jac, lin.w_mat,
+                                      it.mu, st)
+        if step is None:
+            return False
+        it.curv_run += 1
+        if it.record:
+            it.history.append((it.grad_norm, it.comp, it.mu, -step[2], math.nan))
+        it.v, it.lam = step[0], step[1]
+        it.iteration += 1
+        return True
+
+    def _factor_with_inertia_control(
+        self, w_mat: FloatArray, it: _Iterate, st: MinMaxSettings
+    ) -> tuple[_Factors, float] | MinMaxStatus:
+        """Factors of W with the saddle inertia: a failed Cholesky of -W_zz grows eps_z, a failed one
+        of the Schur complement is replaced by the modified (eigenvalue-flipped) factor, else grows
+        eps_u. Returns (factors, size of the Schur modification), or INERTIA_FAILURE (eps cap, number
+        of tries) or TIME_LIMIT."""
+        for _ in range(MAX_INERTIA_TRIES):
+            factors, failed = self._factor(w_mat, it.eps_u, it.eps_z)
+            if factors is not None:
+                return factors, 0.0
+            if failed == "u":
+                modified = self._factor_modified_u(w_mat, it.eps_z)
+                if modified is not None:
+                    return modified
+            if self._past_deadline(st):
+                return MinMaxStatus.TIME_LIMIT
+            if failed == "z":
+                it.eps_z = max(it.eps_z * EPS_GROWTH, EPS_INITIAL)
+                if it.eps_z > st.eps_max:
+                    break
             else:
-                grad_norm = float(np.abs(grad_l).max()) if grad_l.size else 0.0
-                comp = float((lam * big_f).max()) if m else 0.0
-                hess_ok = bool(np.isfinite(hess).all())
-                dscale = lam / big_f if m else np.zeros(0)
-                inv_f = 1.0 / big_f if m else np.zeros(0)
-                np.multiply(sign, dscale, out=self._sd_buf)
-            if not (math.isfinite(grad_norm) and math.isfinite(comp) and hess_ok):
-                status = MinMaxStatus.NON_FINITE
-                break
-            # condensed matrix W = hess L - J^T S diag(lam / F) J (without eps)
-            w_mat = self._condensed(hess, jac, self._sd_buf) if m else hess
-            self._lz_memo = None  # a new W: no factor of its -W_zz yet
-            if (st.acceptance == "first_order" and grad_norm <= st.gradient_tolerance
-                    and comp <= st.complementarity_tolerance):
-                # first-order stationary: stop here, and say whether the inertia holds without more
-                # regularisation than the strict test allows (then it is also a verified local min-max)
-                tol = st.eps_tolerance
-                verified = self._factor(w_mat, tol, tol)[0] is not None
-                status = MinMaxStatus.CONVERGED if verified else MinMaxStatus.STATIONARY
-                break
-            # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
-            # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
-            zz_ok = (bool(self.n_z) and eps_z <= st.eps_tolerance
-                     and self._neg_wzz_factor(w_mat, eps_z) is not None)
-            if (st.curvature_steps and self.n_z and self.n_fz and not zz_ok
-                    and self._zz_wrong(w_mat, st.eps_tolerance)):
-                if iteration >= st.max_iterations:
-                    status = MinMaxStatus.MAX_ITERATIONS
+                it.eps_u = max(it.eps_u * EPS_GROWTH, EPS_INITIAL)
+                if it.eps_u > st.eps_max:
                     break
-                if st.deadline is not None and time.perf_counter() > st.deadline:
-                    status = MinMaxStatus.TIME_LIMIT
-                    break
-                if st.curvature_run_limit and curv_run >= st.curvature_run_limit:
-                    status = MinMaxStatus.CURVATURE_STALL
-                    break
-                step = self._curvature_step_z(v, lam, p, float(out[0][0]), g, big_f, jac, w_mat, mu, st)
-                if step is not None:
-                    curv_run += 1
-                    if record:
-                        history.append((grad_norm, comp, mu, -step[2], math.nan))
-                    v, lam = step[0], step[1]
-                    iteration += 1
-                    escapes += 1
-                    escaped_last = True
-                    continue
-            # inertia-controlled factorisation
-            factors = None
-            timed_out = False
-            u_mod = 0.0
-            for _ in range(st.max_inertia_tries):
-                factors, failed = self._factor(w_mat, eps_u, eps_z)
-                if factors is not None:
-                    break
-                if failed == "u" and st.modify_schur:
-                    modified = self._factor_modified_u(w_mat, eps_z)
-                    if modified is not None:
-                        factors, u_mod = modified
-                        break
-                if st.deadline is not None and time.perf_counter() > st.deadline:
-                    timed_out = True
-                    break
-                if failed == "z":
-                    eps_z = max(eps_z * st.eps_growth, st.eps_initial)
-                    if eps_z > st.eps_max:
-                        break
-                else:
-                    eps_u = max(eps_u * st.eps_growth, st.eps_initial)
-                    if eps_u > st.eps_max:
-                        break
-            if factors is None:
-                status = MinMaxStatus.TIME_LIMIT if timed_out else MinMaxStatus.INERTIA_FAILURE
+        return MinMaxStatus.INERTIA_FAILURE
+
+    def _newton_step(self, lin: _Linearisation, factors: _Factors, it: _Iterate, p: FloatArray,
+                     st: MinMaxSettings) -> bool:
+        """One primal-dual step: the direction (:meth:`_direction`), its length to the boundary (linear
+        ratios, curved constraints), halvings until F > 0, then the multipliers, the barrier parameter
+        (monotone rule) and the regularisations. False if no length kept F > 0."""
+        m = self.n_fu + self.n_fz
+        dv, jdv, dlam, f_full = self._direction(lin, factors, it, p, st)
+        v, lam, big_f = it.v, it.lam, lin.big_f
+        if m:
+            r_f, r_lam = self._kern.ratios(big_f, jdv, lam, dlam)
+            alpha = _step_length(r_f, r_lam, FRACTION_TO_BOUNDARY, True, False)
+            # the multipliers take their own fraction-to-boundary length
+            alpha_dual = _step_length(r_f, r_lam, FRACTION_TO_BOUNDARY, False, True)
+            a_curved, f_full = self._curved_step(v, dv, big_f, jdv, p, FRACTION_TO_BOUNDARY, f_full)
+            alpha = min(alpha, a_curved)
+        else:
+            alpha = 1.0
+            alpha_dual = -1.0
+        # backtrack on the true constraints
+        ok = False
+        for _ in range(MAX_BACKTRACKS + 1):
+            v_new = v + alpha * dv
+            if m == 0:
+                ok = True
                 break
-            curv_run = 0
-            if record:
-                history.append((grad_norm, comp, mu, float("nan"), max(eps_u, eps_z, u_mod)))
-            if (grad_norm <= st.gradient_tolerance and comp <= st.complementarity_tolerance
-                    and max(eps_u, eps_z, u_mod) <= st.eps_tolerance):
-                status = MinMaxStatus.CONVERGED
+            # v + 1.0 * dv is v + dv exactly, where F is known
+            f_new = f_full if alpha == 1.0 and f_full is not None else self._cons(v_new, p)[0]
+            if self._kern.positive(f_new):
+                ok = True
                 break
-            if iteration >= st.max_iterations:
-                status = MinMaxStatus.MAX_ITERATIONS
-                break
-            if st.deadline is not None and time.perf_counter() > st.deadline:
-                status = MinMaxStatus.TIME_LIMIT
-                break
-            iteration += 1
-            if grad_norm <= st.escape_gradient and (eps_z > st.eps_tolerance or eps_u > st.eps_tolerance):
-                escaped = self._escape(v, lam, p, w_mat, mu, eps_z > st.eps_tolerance)
-                if escaped is not None:
-                    v, lam = escaped
-                    escapes += 1
-                    continue
-            # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
-            rhs = np.empty((nu + nz, 2))
-            rhs[:, 0] = -g
-            rhs[:, 1] = -(jac.T @ (sign * inv_f)) if m else 0.0
-            sol = self._backsolve(factors, w_mat, rhs)
-            dv0, dv1 = sol[:, 0], sol[:, 1]
-            jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
-            if m and st.mu_schedule == "predictor":
-                # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
-                dlam_aff = self._dlam_aff_buf
-                a_aff = _step_length(*kern.affine(lam, big_f, dscale, jdv0, dlam_aff), 1.0, True, True)
-                gap = float(lam @ big_f) / m
-                kern.axpy2(a_aff, lam, dlam_aff, self._aff_lam_buf, big_f, jdv0, self._aff_f_buf)
-                gap_aff = float(self._aff_lam_buf @ self._aff_f_buf) / m
-                sigma = min(1.0, max(0.0, gap_aff / gap)) ** 3 if gap > 0 else 0.0
-                mu_new = max(st.mu_min, sigma * gap)
-                if st.hold_mu_on_escape and (u_mod > st.eps_tolerance or eps_u > st.eps_tolerance
-                                             or eps_z > st.eps_tolerance or escaped_last):
-                    # the path is not a local saddle here: do not follow it towards mu = 0
-                    mu_new = max(mu_new, mu)
-                mu = mu_new
-            escaped_last = False
-            dv = dv0 + mu * dv1
-            if u_mod > st.eps_tolerance and st.min_curvature_length > 0.0 and self._schur_nc is not None:
-                # negative curvature of the min player (reduced, z following its linear response
-                # dz = -W_zz^-1 W_zu du): the modified Newton step alone vanishes at a stationary
-                # point; descend along the eigenvector in the sense of the reduced gradient
-                du = self._schur_nc
-                w_zu = w_mat[nu:, :nu]
-                dz_nc = -np.linalg.solve(w_mat[nu:, nu:], w_zu @ du) if nz else np.zeros(0)
-                slope = float(du @ (g[:nu] + jac[:, :nu].T @ (sign * lam)))
-                sgn = -1.0 if slope > 0.0 else 1.0
-                dv = dv + sgn * st.min_curvature_length * np.concatenate([du, dz_nc])
-            jdv = np.matmul(jac, dv, out=self._jdv_buf)
-            dlam = kern.dlam(mu, inv_f, lam, dscale, jdv, None, self._dlam_buf) if m else np.zeros(0)
-            # F(v + dv) for the final dv when already evaluated (reused by the curved-step rule and
-            # the first backtracking trial instead of evaluating it again)
-            f_full: FloatArray | None = None
-            if m and st.second_order_corrections:
-                # second-order correction for curved constraints: with q = F(v + dv) - F - J dv the
-                # complementarity row lam (F + J dv + q) + F dlam = mu gives W dv_c = J^T S (lam/F) q
-                # (same factors); a nearly active concave constraint then moves along its arc
-                # instead of along its tangent.
-                for _ in range(st.second_order_corrections):
-                    f1 = self._cons(v + dv, p)[0]
-                    # q (rows below -0.1 F kept) and S (lam / F) q into their buffers
-                    if kern.soc(f1, big_f, jdv, self._sd_buf, self._q_buf, self._sdq_buf) <= 0:
-                        f_full = f1.copy()  # not finite, or no correction needed
-                        break
-                    corr = self._backsolve(factors, w_mat, (jac.T @ self._sdq_buf).reshape(-1, 1))[:, 0]
-                    dv = dv + corr
-                    jdv = np.matmul(jac, dv, out=self._jdv_buf)
-                    dlam = kern.dlam(mu, inv_f, lam, dscale, jdv, self._q_buf, self._dlam_buf)
-            if m and st.separate_dual_step:
-                r_f, r_lam = kern.ratios(big_f, jdv, lam, dlam)
-                alpha = _step_length(r_f, r_lam, st.fraction_to_boundary, True, False)
-                alpha_dual = _step_length(r_f, r_lam, st.fraction_to_boundary, False, True)
-            else:
-                alpha = self._max_step(big_f, jdv, lam, dlam, st.fraction_to_boundary) if m else 1.0
-                alpha_dual = -1.0
-            if m:
-                a_curved, f_full = self._curved_step(v, dv, big_f, jdv, p, st.fraction_to_boundary, f_full)
-                alpha = min(alpha, a_curved)
-            # backtrack on the true constraints
-            ok = False
-            for _ in range(st.max_backtracks + 1):
-                v_new = v + alpha * dv
-                if m == 0:
-                    ok = True
-                    break
-                # v + 1.0 * dv is v + dv exactly, where F is known
-                f_new = f_full if alpha == 1.0 and f_full is not None else self._cons(v_new, p)[0]
-                if self._kern.positive(f_new):
-                    ok = True
-                    break
-                alpha *= 0.5
-            if not ok:
-                status = MinMaxStatus.LINE_SEARCH_FAILURE
-                break
-            v = v_new
-            if m:
-                # max(lam + a dlam, 1e-300) into the multiplier buffer that lam is not
-                lam_out = self._lam_bufs[1] if lam is self._lam_bufs[0] else self._lam_bufs[0]
-                lam = kern.lam_update(alpha if alpha_dual < 0.0 else alpha_dual, lam, dlam, lam_out)
-            else:
-                lam = lam + (alpha if alpha_dual < 0.0 else alpha_dual) * dlam
-                if st.multiplier_safeguard > 1.0:
-                    f_now = self._cons(v, p)[0]
-                    kap = st.multiplier_safeguard
-                    lam = np.clip(lam, mu / (kap * f_now), kap * mu / f_now)
-            if record:
-                history[-1] = (history[-1][0], history[-1][1], mu, alpha, history[-1][4])
-            if st.mu_schedule == "monotone" and m:
-                if alpha > 0.5 and grad_norm <= max(10.0 * mu, st.gradient_tolerance):
-                    mu = max(st.mu_min, min(0.2 * mu, mu**1.5))
-                elif alpha < 0.1:
-                    mu = min(st.mu_initial, 1.1 * mu)
-                    lam = mu / self._cons(v, p)[0]
-            # shrink the regularisation after a successful factorisation
-            eps_u = eps_u * st.eps_shrink if eps_u > st.eps_initial else 0.0
-            eps_z = eps_z * st.eps_shrink if eps_z > st.eps_initial else 0.0
-        return self._result(status, v, lam, p, iteration, grad_norm, comp, eps_u, eps_z, mu, t_start, history,
-                            first_order=(grad_norm <= st.gradient_tolerance
-                                         and comp <= st.complementarity_tolerance))
+            alpha *= 0.5
+        if not ok:
+            return False
+        it.v = v_new
+        if m:
+            # max(lam + a dlam, 1e-300) into the multiplier buffer that lam is not
+            lam_out = self._lam_bufs[1] if lam is self._lam_bufs[0] else self._lam_bufs[0]
+            it.lam = self._kern.lam_update(alpha if alpha_dual < 0.0 else alpha_dual, lam, dlam, lam_out)
+        else:
+            it.lam = lam + (alpha if alpha_dual < 0.0 else alpha_dual) * dlam
+        if it.record:
+            h = it.history[-1]
+            it.history[-1] = (h[0], h[1], it.mu, alpha, h[4])
+        if st.mu_schedule == "monotone" and m:
+            if alpha > 0.5 and it.grad_norm <= max(10.0 * it.mu, st.gradient_tolerance):
+                it.mu = max(MU_MIN, min(0.2 * it.mu, it.mu**1.5))
+            elif alpha < 0.1:
+                it.mu = min(st.mu_initial, 1.1 * it.mu)
+                it.lam = it.mu / self._cons(it.v, p)[0]
+        # shrink the regularisation after a successful factorisation
+        it.eps_u = it.eps_u * st.eps_shrink if it.eps_u > EPS_INITIAL else 0.0
+        it.eps_z = it.eps_z * st.eps_shrink if it.eps_z > EPS_INITIAL else 0.0
+        return True
+
+    def _direction(self, lin: _Linearisation, factors: _Factors, it: _Iterate, p: FloatArray,
+                   st: MinMaxSettings) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]:
+        """The Newton direction (dv, J dv, dlam) of the condensed system, with the predictor's barrier
+        parameter (into ``it.mu``) and one second-order correction for curved constraints; also
+        F(v + dv) when it was evaluated for the final dv (else None)."""
+        nu, nz = self.n_u, self.n_z
+        m = self.n_fu + self.n_fz
+        kern = self._kern
+        lam, big_f, jac, w_mat = it.lam, lin.big_f, lin.jac, lin.w_mat
+        # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
+        rhs = np.empty((nu + nz, 2))
+        rhs[:, 0] = -lin.g
+        rhs[:, 1] = -(jac.T @ (self._sign * lin.inv_f)) if m else 0.0
+        sol = self._backsolve(factors, w_mat, rhs)
+        dv0, dv1 = sol[:, 0], sol[:, 1]
+        jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
+        if m and st.mu_schedule == "predictor":
+            # affine-scaling predictor (mu = 0), then sigma = (gap_aff / gap)^3
+            dlam_aff = self._dlam_aff_buf
+            a_aff = _step_length(*kern.affine(lam, big_f, lin.dscale, jdv0, dlam_aff), 1.0, True, True)
+            gap = float(lam @ big_f) / m
+            kern.axpy2(a_aff, lam, dlam_aff, self._aff_lam_buf, big_f, jdv0, self._aff_f_buf)
+            gap_aff = float(self._aff_lam_buf @ self._aff_f_buf) / m
+            sigma = min(1.0, max(0.0, gap_aff / gap)) ** 3 if gap > 0 else 0.0
+            it.mu = max(MU_MIN, sigma * gap)
+        mu = it.mu
+        dv = dv0 + mu * dv1
+        jdv = np.matmul(jac, dv, out=self._jdv_buf)
+        if not m:
+            return dv, jdv, np.zeros(0), None
+        dlam = kern.dlam(mu, lin.inv_f, lam, lin.dscale, jdv, None, self._dlam_buf)
+        # second-order correction for curved constraints: with q = F(v + dv) - F - J dv the
+        # complementarity row lam (F + J dv + q) + F dlam = mu gives W dv_c = J^T S (lam/F) q (same
+        # factors); a nearly active concave constraint then moves along its arc instead of along its
+        # tangent. F(v + dv) is kept for the final dv when no correction was needed (reused by the
+        # curved-step rule and the first backtracking trial instead of evaluating it again).
+        f1 = self._cons(it.v + dv, p)[0]
+        # q (rows below -0.1 F kept) and S (lam / F) q into their buffers
+        if kern.soc(f1, big_f, jdv, self._sd_buf, self._q_buf, self._sdq_buf) <= 0:
+            return dv, jdv, dlam, f1.copy()  # not finite, or no correction needed
+        corr = self._backsolve(factors, w_mat, (jac.T @ self._sdq_buf).reshape(-1, 1))[:, 0]
+        dv = dv + corr
+        jdv = np.matmul(jac, dv, out=self._jdv_buf)
+        dlam = kern.dlam(mu, lin.inv_f, lam, lin.dscale, jdv, self._q_buf, self._dlam_buf)
+        return dv, jdv, dlam, None
 
     def _zz_wrong(self, w_mat: FloatArray, tol: float) -> bool:
         """True if W_zz + tol I is not negative definite (the max player's inertia is wrong)."""
@@ -523,14 +632,13 @@ class MinMaxProblem:
         style, "flip"; also the fallback). A second candidate is the top eigenvector q itself (positive
         curvature: phi grows along it in both senses to second order), in the sense of phi's slope
         along q, with the fraction-to-boundary length of the linearised constraints capped at
-        ``curvature_step_max``. Each candidate's length is halved until the true constraints are
-        strictly positive and phi has increased; the candidate with the larger phi wins. The moved
-        player's multipliers are then updated (``escape_multipliers``).
+        :data:`CURVATURE_STEP_MAX`. Each candidate's length is halved (at most
+        :data:`CURVATURE_BACKTRACKS` times) until the true constraints are strictly positive and phi
+        has increased; the candidate with the larger phi wins. The moved player's multipliers keep
+        their products lam F.
 
-        Only one sense of q is tried, also when the slope along q is nearly zero: on evasive-6
-        (lambda_d = 55, 16 seeds) the opposite sense was tried in 68 % of the curvature steps, won
-        1 % of them and cost most of its 9 trials each time; without it the step costs 12 % less
-        CPU per iteration over the whole solve, at the same iterations per step.
+        Only one sense of q is tried, also when the slope along q is nearly zero (the opposite sense
+        rarely wins and costs most of its trials; docs/SOLVER.md, "Tuning of the solver").
 
         Returns (v, lam, alpha) or None if no trial point increased phi.
         """
@@ -552,7 +660,7 @@ class MinMaxProblem:
                 # floor as in "flip" (the infinity norm bounds the largest |eigenvalue|; row sums of a
                 # C-ordered copy, summed in the same order whatever W's layout)
                 scale = 1.0 + float(np.abs(np.ascontiguousarray(wzz)).sum(axis=1).max())
-                shift = st.curvature_shift_factor * max(ev_top, 1e-6 * scale)
+                shift = CURVATURE_SHIFT_FACTOR * max(ev_top, 1e-6 * scale)
                 np.negative(wzz, out=a)
                 a.flat[:: self.n_z + 1] += shift
                 lc = chol_inplace(a)
@@ -569,7 +677,7 @@ class MinMaxProblem:
             newton_dir = q @ (qg / mag)
             qt = q[:, -1]
             gq = float(qg[-1])
-        tau = st.fraction_to_boundary
+        tau = FRACTION_TO_BOUNDARY
 
         fz_c = np.ascontiguousarray(fz)
 
@@ -595,7 +703,7 @@ class MinMaxProblem:
         # until the barrier stops it); the best trial point wins
         nc_dir = qt if gq >= 0.0 else -qt
         t_nc = boundary(nc_dir)
-        nc_len = min(tau * t_nc, st.curvature_step_max) if math.isfinite(t_nc) else st.curvature_step_max
+        nc_len = min(tau * t_nc, CURVATURE_STEP_MAX) if math.isfinite(t_nc) else CURVATURE_STEP_MAX
         a_newton = boundary(newton_dir)
         candidates = [(newton_dir, min(1.0, tau * a_newton) if math.isfinite(a_newton) else 1.0),
                       (nc_dir, nc_len)]
@@ -610,7 +718,7 @@ class MinMaxProblem:
             fval_full = float(out_full[1][0])
             shrink = self._curved_step(v, full, big_f, jac @ full, p, tau, f_full)[0]
             alpha *= shrink
-            for k in range(min(st.max_backtracks, st.curvature_backtracks) + 1):
+            for k in range(min(MAX_BACKTRACKS, CURVATURE_BACKTRACKS) + 1):
                 trial = v.copy()
                 trial[nu:] += alpha * d
                 if k == 0 and shrink == 1.0:
@@ -626,80 +734,10 @@ class MinMaxProblem:
         if best is None:
             return None
         _, v_new, f_new, alpha = best
-        # multipliers of the moved player: see MinMaxSettings.escape_multipliers
+        # the moved player's multipliers keep their products lam F (its complementarity)
         lam_new = lam.copy()
-        f_old = fz
-        f_nz = f_new[rows]
-        if st.escape_multipliers == "product":
-            lam_new[rows] = lam[rows] * (f_old / f_nz)
-        elif st.escape_multipliers == "barrier":
-            lam_new[rows] = mu / f_nz
-        elif st.escape_multipliers == "bounded":
-            lam_new[rows] = np.minimum(lam[rows] * (f_old / f_nz), np.maximum(lam[rows], mu / f_nz))
+        lam_new[rows] = lam[rows] * (fz / f_new[rows])
         return v_new, lam_new, alpha
-
-    def _escape(
-        self, v: FloatArray, lam: FloatArray, p: FloatArray, w_mat: FloatArray, mu: float, max_player: bool
-    ) -> tuple[FloatArray, FloatArray] | None:
-        """Leave a stationary point that is not a local saddle along a direction of wrong curvature.
-
-        For the max player: the top eigenvector of W_zz (barrier terms included) has positive
-        curvature, so f + mu sum log Fz increases along it in both senses; for the min player the
-        bottom eigenvector of the Schur complement (z following its linear response). The sense and
-        length (1, 1/2, 1/4, 1/8 in the variables' units) are chosen by evaluating the barrier merit
-        of the moving player at strictly feasible trial points. Returns None if no trial improves it.
-        """
-        nu = self.n_u
-        dv = np.zeros_like(v)
-        if max_player:
-            ev, vecs = np.linalg.eigh(w_mat[nu:, nu:])
-            if ev[-1] <= 0.0:
-                return None
-            dv[nu:] = vecs[:, -1]
-            sense = 1.0
-        else:
-            wzz = w_mat[nu:, nu:]
-            wzu = w_mat[nu:, :nu]
-            try:
-                resp = -np.linalg.solve(wzz, wzu) if self.n_z else np.zeros((0, nu))
-            except np.linalg.LinAlgError:
-                return None
-            schur = w_mat[:nu, :nu] + w_mat[:nu, nu:] @ resp
-            ev, vecs = np.linalg.eigh(0.5 * (schur + schur.T))
-            if ev[0] >= 0.0:
-                return None
-            du = vecs[:, 0]
-            dv[:nu] = du
-            dv[nu:] = resp @ du
-            sense = -1.0
-        rows = slice(self.n_fu, None) if max_player else slice(0, self.n_fu)
-
-        def merit(vv: FloatArray) -> float | None:
-            out = self._cons(vv, p)
-            ff = out[0]
-            if not (ff > 0.0).all():
-                return None
-            return sense * float(out[1][0]) + mu * float(np.log(ff[rows]).sum())
-
-        base = merit(v)
-        if base is None:
-            return None
-        best: tuple[float, FloatArray] | None = None
-        for length in (1.0, 0.5, 0.25, 0.125):
-            for sgn in (1.0, -1.0):
-                trial = v + sgn * length * dv
-                val = merit(trial)
-                if val is not None and val > base and (best is None or val > best[0]):
-                    best = (val, trial)
-            if best is not None:
-                break
-        if best is None:
-            return None
-        v_new = best[1]
-        f_new = self._cons(v_new, p)[0].copy()
-        # multipliers consistent with the current barrier parameter at the new point
-        lam_new = np.maximum(lam, mu / f_new) if lam.size else lam
-        return v_new, lam_new
 
     def _result(
         self, status: MinMaxStatus, v: FloatArray, lam: FloatArray, p: FloatArray, iterations: int,
@@ -747,7 +785,7 @@ class MinMaxProblem:
 
     def _factor(
         self, w_mat: FloatArray, eps_u: float, eps_z: float
-    ) -> tuple[tuple[FloatArray | None, FloatArray | None, FloatArray | None], None] | tuple[None, str]:
+    ) -> tuple[_Factors, None] | tuple[None, str]:
         """Cholesky of -W_zz + eps_z I and of the Schur complement; (None, 'z'|'u') names the failure."""
         nu = self.n_u
         lz = None
@@ -773,7 +811,7 @@ class MinMaxProblem:
 
     def _factor_modified_u(
         self, w_mat: FloatArray, eps_z: float
-    ) -> tuple[tuple[FloatArray | None, FloatArray | None, FloatArray | None], float] | None:
+    ) -> tuple[_Factors, float] | None:
         """Factors with the Schur complement's eigenvalues made positive (flipped, floored at the most
         negative one's magnitude): a modified Newton step for the min player instead of an eps_u shift.
 
@@ -800,12 +838,11 @@ class MinMaxProblem:
         ls = chol((q * mag) @ q.T)
         if ls is None:
             return None
-        self._schur_nc = q[:, 0].copy() if shift > 0.0 else None
         return (lz, x, ls), shift
 
     def _backsolve(
         self,
-        factors: tuple[FloatArray | None, FloatArray | None, FloatArray | None],
+        factors: _Factors,
         w_mat: FloatArray,
         rhs: FloatArray,
     ) -> FloatArray:
@@ -846,10 +883,3 @@ class MinMaxProblem:
         if t_min < 0.0:  # F(v + dv) not finite, or no curved row
             return 1.0, f1
         return min(1.0, tau * t_min), f1
-
-    def _max_step(self, big_f: FloatArray, jdv: FloatArray | None, lam: FloatArray, dlam: FloatArray | None,
-                  tau: float) -> float:
-        """tau times the largest alpha in (0, 1/tau] keeping F + alpha J dv >= 0 and lam + alpha dlam >= 0
-        (``jdv`` / ``dlam`` None: that part is not limited)."""
-        r_f, r_lam = self._kern.ratios(big_f, jdv, lam, dlam)
-        return _step_length(r_f, r_lam, tau, jdv is not None, dlam is not None)
