@@ -16,6 +16,10 @@ from autopilot_sim.aircraft import (
 )
 from autopilot_sim.autopilot.guidance import orbit_loop_targets
 from autopilot_sim.camera import CameraConfig, GimbalCamera
+
+# the runnable emulator (MAVLink vehicles, clock, lockstep)
+from autopilot_sim.config import EmulatorConfig, NetworkConfig, TargetConfig
+from autopilot_sim.emulator import Emulator, run_emulator
 from autopilot_sim.messages import AircraftState, Detection, LoopTargets, TargetState
 from autopilot_sim.navigation import NavigationError, NavigationNoiseConfig, NavigationPose
 from autopilot_sim.target import (
@@ -32,14 +36,7 @@ from autopilot_sim.target import (
     TargetLimits,
 )
 from autopilot_sim.wind import Wind, WindConfig
-from autopilot_sim.world import (  # the runnable emulator (MAVLink vehicles, clock, lockstep)
-    Emulator,
-    EmulatorConfig,
-    NetworkConfig,
-    TargetConfig,
-    World,
-    run_emulator,
-)
+from autopilot_sim.world import World
 
 __all__ = [
     "CASUAL_DRIVE_CSV",

@@ -1,6 +1,6 @@
 """``autopilot-sim``: run the MAVLink fixed-wing emulator (N aircraft + cameras + ground target).
 
-Flags are parsed here only; everything else takes a validated :class:`~autopilot_sim.world.EmulatorConfig`.
+Flags are parsed here only; everything else takes a validated :class:`~autopilot_sim.config.EmulatorConfig`.
 SIGINT / SIGTERM stop the run in order (sockets closed, truth log flushed). Exit status: 0 on a
 normal end, 2 on bad flags or files, 1 when the emulator cannot start.
 
@@ -23,18 +23,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from autopilot_sim.errors import AutopilotSimError, InvalidConfigError
+from autopilot_sim.config import EmulatorConfig, NetworkConfig, TargetConfig, wind_from_speed_direction
+from autopilot_sim.emulator import Emulator
+from autopilot_sim.errors import AutopilotSimError, EmulatorStartError, InvalidConfigError
 from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, Origin
 from autopilot_sim.modes import Profile
 from autopilot_sim.wind import WindConfig
-from autopilot_sim.world import (
-    Emulator,
-    EmulatorConfig,
-    EmulatorStartError,
-    NetworkConfig,
-    TargetConfig,
-    wind_from_speed_direction,
-)
 from mavlink_io import AddressError, parse_address
 
 __all__ = ["build_parser", "config_from_args", "main"]

@@ -1,7 +1,8 @@
 """The emulated vehicles' MAVLink faces (sans-I/O): aircraft autopilot + camera, ground target.
 
 Endpoints consume decoded messages and produce replies and telemetry; the world
-(:mod:`autopilot_sim.world`) owns sockets, codecs and the clock.
+(:mod:`autopilot_sim.world`) owns the clock, the emulator's shell (:mod:`autopilot_sim.emulator`)
+the sockets and codecs.
 """
 
 from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic, Origin

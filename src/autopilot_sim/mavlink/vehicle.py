@@ -2,7 +2,8 @@
 
 :class:`AircraftEndpoint` consumes decoded messages (``handle``) and the world's state at telemetry
 instants (``telemetry``) and returns the messages to send, each with the component id it comes from.
-It never touches a socket or a clock; the world (``autopilot_sim.world``) owns those.
+It never touches a socket or a clock; the world (``autopilot_sim.world``) owns the clock, the
+emulator (``autopilot_sim.emulator``) the sockets.
 
 Wire behaviour (ArduPlane SITL-like unless the PX4 profile is chosen; see docs/INTERFACES.md):
 

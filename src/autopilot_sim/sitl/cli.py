@@ -29,6 +29,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from autopilot_sim.config import TargetConfig, wind_from_speed_direction
 from autopilot_sim.errors import AutopilotSimError, SitlError
 from autopilot_sim.mavlink.geo import Origin
 from autopilot_sim.sitl.launcher import (
@@ -45,7 +46,6 @@ from autopilot_sim.sitl.measured import (
     SITL_ROLL_TIME_CONSTANT_S,
 )
 from autopilot_sim.sitl.payload import Payload, PayloadConfig
-from autopilot_sim.world import TargetConfig, wind_from_speed_direction
 from mavlink_io import AddressError, parse_address
 
 __all__ = ["build_parser", "main"]

@@ -15,7 +15,8 @@ as a companion computer and the outside world would:
   slewed to them (a lagging SITL on a loaded host is followed), and each other aircraft's boot clock
   has an offset to it, learnt at its first sample (and again after its reboot) and followed slowly.
   The error is the loopback delay times the speed-up (a few ms), far below the camera's noise.
-* **Ground target.** Any behaviour of the emulator (:func:`autopilot_sim.world.make_target_behaviour`:
+* **Ground target.** Any behaviour of the emulator
+  (:func:`autopilot_sim.target_factory.make_target_behaviour`:
   constant velocity, evasive, CSV/GPX replay, casual driver), stepped on the reference clock, with its
   own MAVLink system (HEARTBEAT only; the evasive one takes the daemon's worst-case acceleration d* as
   SET_POSITION_TARGET_LOCAL_NED, :class:`autopilot_sim.mavlink.target.TargetEndpoint`).
@@ -41,14 +42,15 @@ import pymap3d
 
 from autopilot_sim._validate import require
 from autopilot_sim.camera import CameraConfig, GimbalCamera
+from autopilot_sim.config import TargetConfig
 from autopilot_sim.mavlink.geo import LocalGeodetic, Origin
 from autopilot_sim.mavlink.target import TargetEndpoint
 from autopilot_sim.messages import AircraftState, Detection, TargetState
 from autopilot_sim.navigation import SIGMA_ALTITUDE_M, SIGMA_EULER_RAD, SIGMA_POSITION_M
 from autopilot_sim.sitl.link import SitlLink
 from autopilot_sim.target import TargetBehaviour
+from autopilot_sim.target_factory import make_target_behaviour
 from autopilot_sim.truthlog import TruthLog
-from autopilot_sim.world import TargetConfig, make_target_behaviour
 from mavlink_io import Address, MavlinkCodec, MavlinkMessage, TransportClosedError, UdpTransport, dialect
 
 __all__ = ["ARDUPLANE_MODE_NAMES", "Payload", "PayloadConfig", "ReferenceClock"]
