@@ -207,24 +207,21 @@ class PlannerConfig:
         lambda_d: target-acceleration weight of eq. (10). Default 55, not Table 1's 10: with 10 the
             max player's problem is not concave where the target's constraints are inactive and only
             about half of the steps reach a genuine local min-max point (the rest fall back to the
-            previous plan); of 10, 30, 40, 45, 50, 55, 60 and 100, 55 is the smallest measured to
-            converge on >= 99 % of the steps of every case over 6 seeds (``planner-bench --lambda-d 55
-            --seeds 3``; 50 gives 98.3 % in one seed of one case; measured with the plain residual
-            norm). Set 10, with mhe_residual_weights = "paper", to fly the paper's formulation.
+            previous plan); of the values tried, 55 is the smallest that converges on nearly every step
+            of every case and seed (``planner-bench --lambda-d 55 --seeds 3``; figures in
+            docs/RESULTS.md and docs/SOLVER.md). Set 10, with mhe_residual_weights = "paper", to fly
+            the paper's formulation.
         lambda_d_one_aircraft: lambda_d when the plan is for one aircraft (one configured, or the
             only one left of a team): a lone aircraft's stage cost g = (beta1 + beta2) r^2 is about
             twice as convex in the target's position as a pair's, so the target's problem needs more
-            concavity. ``planner-bench --aircraft 1 --mhe-residual-weights noise --seeds 3``: with
-            --lambda-d 55 the nine cases converge on 83-91 % of the steps (98 % evasive-6), mean
-            9-38 ms; with 80 on 100 % in every case, mean 5.5-6.8 ms. On three of the cases (2 seeds,
-            150 steps) 60 gave 88 %, and 65, 70 and 100 gave 100 %; 80 keeps a margin above that edge.
+            concavity: with 55 a lone aircraft's steps converge markedly less often, with 80 on all of
+            them (``planner-bench --aircraft 1 --mhe-residual-weights noise --seeds 3 --lambda-d 80``;
+            figures in docs/SOLVER.md, "The lone aircraft's weight").
         mhe_residual_weights: ``noise`` (default) weighs each aircraft's heading and roll residual in
             eq. (10)'s measurement term by (sigma_position / sigma_euler)^2, so that the estimator
             cannot trade an initial-heading error for a crosswind; ``paper`` is the plain norm of eq.
-            (10). On the planner's truth simulation (lambda_d = 55, 3 m/s wind, seeds 0-9, the
-            scenario of tests/planner/test_mpcmhe.py, which runs seeds 0-4) the wind estimate's mean
-            over 45-75 s is within 0.5 m/s of the truth in 10 of 10 seeds with ``noise`` and 7 of 10
-            with ``paper`` (see planner.params.TrackingParams). ``noise`` needs both sigmas > 0.
+            (10). ``noise`` gives a markedly better wind estimate (docs/SOLVER.md, "noise-weighted MHE
+            residuals"). ``noise`` needs both sigmas > 0.
         past_horizon, future_horizon: L and K.
         max_iterations, max_attempts, time_budget_s, seed: solver options.
         first_order_policy: ``fallback`` (default) flies only verified local min-max points and the

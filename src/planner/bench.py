@@ -28,9 +28,7 @@ eq. (10); ``--lambda-d-future`` weighs only the future accelerations d_k..d_{k+K
 differently; ``--mhe-residual-weights noise`` whitens the aircraft's residuals as the daemon does
 (all three are deviations from the paper, for comparison; the default is Table 1 and eq. (10)).
 ``--compare-lambda-d X`` prints the main table and then the same with lambda_d = X (the JSON then has
-a "comparison" entry): with 10, 30, 40, 45, 50, 55, 60 and 100 tried, 55 is the smallest with
-which >= 99 % of the steps converged in all nine cases over 6 seeds (``--seeds 3`` and
-``--seeds 3,4,5``; 50 gave 99.1 % pooled in cv-0 but 98.3 % in one seed).
+a "comparison" entry; docs/SOLVER.md has the comparisons that chose the daemon's lambda_d).
 
 ``--baked`` builds the problem with its values as constants of the generated code (the build before
 runtime parameters, ``MpcMheProblem(runtime_values=False)``) to compare its cost per iteration with

@@ -82,30 +82,26 @@ class MpcMheTuning:
             gradient tolerance and the eps regularisation act on the scaled problem).
         mu_initial_warm: barrier parameter of the warm-started attempt.
         mu_initial_cold: barrier parameter of cold and random attempts. 0.3 (J_k is scaled by 1e-2): a
-            start far from the solution is better centred by a barrier that dominates at first; with
-            lambda_d = 50, 301 replayed evasive-6 steps need 29.4 instead of 32.3 iterations (p95 52
-            instead of 56; the other cases within +-0.4). 1-3 gain more there (25-26.6) but change
-            which saddle the cold starts find at Table 1's lambda_d = 10, where the closed-loop wind
-            estimate of the test scenario then misses its 0.5 m/s tolerance.
+            start far from the solution is better centred by a barrier that dominates at first; larger
+            values save more iterations but change which saddle the cold starts find at Table 1's
+            lambda_d = 10 (docs/SOLVER.md, "Tuning measurements behind the solver's defaults").
         eps_shrink: see MinMaxSettings.
         eps_max: see MinMaxSettings.
         interior_margin: relative margin by which starts are pulled inside U, D and W.
-        attempt_iterations: iteration cap of every attempt but the last possible one (converging
-            attempts take 15-60 iterations; a failing one should not burn the step's budget), None = no cap.
+        attempt_iterations: iteration cap of every attempt but the last possible one (a failing one
+            should not burn the step's budget; docs/SOLVER.md), None = no cap.
         boundary_start: after the cold start, try a start with bang-bang future accelerations.
         curvature_steps_first_order, eps_max_first_order: MinMaxSettings.curvature_steps and eps_max
             when attempts stop at first-order points (``SolverOptions.first_order_policy = "apply"``).
-            Off and 1e6: at lambda_d = 10 (paper's norm, paper restart rule, 100 steps of cv-0,
-            evasive-3, driver-0) the steps end first-order stationary on 99 / 96 / 97 % (98 / 94 / 94 %
-            with eps_max 1e2), against 66 / 70 / 42 % with curvature steps on, which push the iterate
-            away from stationary points that are not local maxima of the target.
+            Off and 1e6: curvature steps push the iterate away from stationary points that are not
+            local maxima of the target, so with them far fewer steps end first-order stationary
+            (docs/SOLVER.md, "Policy for the gap").
         warm_curvature_run_limit: the warm-started attempt gives up (MinMaxStatus.CURVATURE_STALL)
-            after this many consecutive max-player curvature steps (0 = off). With lambda_d = 50 the
-            warm start of a failing attempt (~14 % of evasive-6's steps) never reaches a region where
-            W_zz is negative definite (all 60 iterations curvature steps), while 99 % of the converging
-            warm attempts need at most ~23 in a row; stopping at 10 and going on to the cold start
-            saves more than the few warm attempts it cuts short cost (evasive-6: 37.4 -> 32.3
-            iterations per step, p95 101 -> 56, same convergence).
+            after this many consecutive max-player curvature steps (0 = off). The warm start of a
+            failing attempt tends never to reach a region where W_zz is negative definite, while
+            converging warm attempts rarely need long runs of them; stopping at 10 and going on to the
+            cold start saves more than the few warm attempts it cuts short cost (docs/SOLVER.md,
+            "Tuning measurements behind the solver's defaults").
         compile: "auto" (C if gcc works, else SX), "c", or "none".
     """
 
@@ -197,7 +193,7 @@ class MpcMheProblem:
         name = f"mpcmhe_n{n}_l{big_l}_k{big_k}" + ("" if runtime_values else "_baked")
         self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
         traj = ca.Function("traj", [u, z, p], [ca.densify(ca.horzcat(*states).T), cost])
-        # buffer interface (no DM conversions: ~10x faster than traj(u, z, p)); its buffers are
+        # buffer interface (no DM conversions, much cheaper than traj(u, z, p)); its buffers are
         # shared, so calls are serialised (a problem may be shared by several controllers)
         self._traj = Evaluator(traj)
         self._traj_lock = threading.Lock()

@@ -93,7 +93,7 @@ class TrackingParams:
             residual of 1 rad costs as much as a position residual of 1 m. Headings are then almost
             free for the estimator (3 deg of noise costs 0.003, 2.5 m of position noise 6.25), and
             over an 8 s window an initial-heading error is hard to tell from a crosswind: the wind
-            estimate wanders by 1-2.6 m/s from step to step (planner-bench, lambda_d = 55).
+            estimate wanders from step to step (docs/SOLVER.md, "noise-weighted MHE residuals").
             ``"noise"``: each aircraft's heading and roll residual is weighted by (sigma_position /
             sigma_euler)^2 (2280 with Table 1's noise), i.e. every aircraft channel is whitened by its
             noise and lambda_n keeps its meaning for positions; the target's position residual keeps

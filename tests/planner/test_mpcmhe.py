@@ -230,9 +230,8 @@ def test_closed_loop_wind_estimate_in_the_daemon_configuration(daemon_problem: M
 @pytest.mark.slow
 def test_a_lone_aircraft_converges_with_the_daemons_one_aircraft_weight() -> None:
     """One aircraft (configured alone, or the survivor of a pair) with gcs.config.PlannerConfig's
-    lambda_d_one_aircraft = 80: its g is about twice as convex in the target's position as a pair's;
-    planner-bench --aircraft 1 --seeds 3 measures 83-91 % converged with lambda_d = 55 (98 % evasive-6),
-    100 % with 80."""
+    lambda_d_one_aircraft = 80: its g is about twice as convex in the target's position as a pair's
+    (planner-bench's figures for 55 and 80: docs/SOLVER.md, "The lone aircraft's weight")."""
     params = TrackingParams.for_aircraft(1, lambda_d=80.0, mhe_residual_weights="noise")
     ctl = MpcMhe(params, SolverOptions(time_budget_s=30.0))
     sim = _sim(params, wind=(3.0, 0.0), seed=0)

@@ -16,7 +16,7 @@ FloatArray = NDArray[np.float64]
 class Evaluator:
     """Calls a CasADi Function through its buffer interface: numpy in, numpy out, no DM conversion.
 
-    (About 10x faster than ``fn(*args)`` plus ``.full()`` for the ~70-variable problems here.) Outputs
+    (Much cheaper than ``fn(*args)`` plus ``.full()`` for the ~70-variable problems here.) Outputs
     are preallocated, column-major as CasADi writes them, and overwritten by the next call.
     """
 

@@ -87,9 +87,9 @@ class Kernels:
         self._out2_p = self._out2.ctypes.data
         self._out3 = np.zeros(3)
         self._out3_p = self._out3.ctypes.data
-        # getting an array's address through numpy's ctypes interface costs ~3 us, copying ~100
-        # doubles ~0.8 us: registered (persistent, contiguous) arrays are passed by their cached
-        # address, others are copied into these slots first
+        # getting an array's address through numpy's ctypes interface costs more than copying a
+        # vector of this size (docs/SOLVER.md): registered (persistent, contiguous) arrays are passed
+        # by their cached address, others are copied into these slots first
         self._slots = [np.zeros(max(size, 1)) for _ in range(4)]
         self._slot_ptrs = [b.ctypes.data for b in self._slots]
         self._known: dict[int, int] = {}
