@@ -18,7 +18,7 @@ from planner.errors import InvalidParameterError, SolverBuildError
 from planner.minmax.build_cache import compile_casadi_functions
 from planner.minmax.evaluator import Evaluator
 from planner.minmax.kernels import Kernels
-from planner.minmax.linalg import chol, chol_inplace, trsolve
+from planner.minmax.linalg import Factors, SaddleFactoriser, chol_inplace, trsolve
 from planner.minmax.settings import MinMaxResult, MinMaxSettings, MinMaxStatus
 
 __all__ = [
@@ -59,11 +59,6 @@ CURVATURE_STEP_MAX = 2.0
 CURVATURE_BACKTRACKS = 8
 #: s / ev_top of the "shift" curvature modification (> 1)
 CURVATURE_SHIFT_FACTOR = 1.5
-
-#: the factors of W: (L_z of -W_zz + eps_z I, L_z^-1 W_zu, L_s of the Schur complement), None where a
-#: player has no variables
-_Factors = tuple[FloatArray | None, FloatArray | None, FloatArray | None]
-
 
 @dataclass(slots=True)
 class _Iterate:
@@ -193,7 +188,6 @@ class MinMaxProblem:
         self._kern.register(self._sign, self._hess_raw, self._cons.outputs[0])
         # casadi functions keep per-call work memory; calls from several threads must not overlap
         self._lock = threading.Lock()
-        self._lz_memo: tuple[float, FloatArray | None] | None = None
 
     def _init_structure(self, jac_rows: NDArray[np.intp], jac_cols: NDArray[np.intp], m: int) -> None:
         """Sparsity of J used by the condensed matrix and preallocated factorisation buffers.
@@ -243,9 +237,8 @@ class MinMaxProblem:
                             *self._lam_bufs)
         self._kern.register(self._jd_rows, self._jd_cols, self._w_buf, self._diag_buf, self._f_buf,
                             self._jac_buf, self._sd_buf, self._jdv0_buf, self._jdv_buf)
-        self._lz_buf = np.zeros((self.n_z, self.n_z), order="F")
+        self._saddle = SaddleFactoriser(self.n_u, self.n_z)
         self._zz_buf = np.zeros((self.n_z, self.n_z), order="F")
-        self._ls_buf = np.zeros((self.n_u, self.n_u), order="F")
 
     def _condensed(self, hess: FloatArray, jac: FloatArray, sd: FloatArray) -> FloatArray:
         """W = hess L - J^T diag(sd) J with sd = S lam / F, using the structure of J (see
@@ -350,7 +343,7 @@ class MinMaxProblem:
                 # first-order stationary: stop here, and say whether the inertia holds without more
                 # regularisation than the strict test allows (then it is also a verified local min-max)
                 tol = st.eps_tolerance
-                verified = self._factor(lin.w_mat, tol, tol)[0] is not None
+                verified = self._saddle.factor(lin.w_mat, tol, tol)[0] is not None
                 status = MinMaxStatus.CONVERGED if verified else MinMaxStatus.STATIONARY
                 break
             if self._max_player_inertia_wrong(lin, it, st):
@@ -442,7 +435,7 @@ class MinMaxProblem:
         if not (math.isfinite(it.grad_norm) and math.isfinite(it.comp) and hess_ok):
             return None
         w_mat = self._condensed(hess, jac, self._sd_buf) if m else hess
-        self._lz_memo = None  # a new W: no factor of its -W_zz yet
+        self._saddle.new_matrix()  # a new W: no factor of its -W_zz yet
         return _Linearisation(f_value=float(out[0][0]), g=g, big_f=big_f, jac=jac, dscale=dscale, inv_f=inv_f,
                               w_mat=w_mat)
 
@@ -464,9 +457,9 @@ class MinMaxProblem:
         # -W_zz + eps_z I positive definite with eps_z <= tol implies it for tol: the factor that the
         # step needs anyway then answers the max player's inertia test (one Cholesky, not two)
         zz_ok = (bool(self.n_z) and it.eps_z <= st.eps_tolerance
-                 and self._neg_wzz_factor(lin.w_mat, it.eps_z) is not None)
+                 and self._saddle.neg_wzz_factor(lin.w_mat, it.eps_z) is not None)
         return bool(st.curvature_steps and self.n_z and self.n_fz and not zz_ok
-                    and self._zz_wrong(lin.w_mat, st.eps_tolerance))
+                    and self._saddle.zz_wrong(lin.w_mat, st.eps_tolerance))
 
     def _take_curvature_step(self, lin: _Linearisation, it: _Iterate, p: FloatArray,
                              st: MinMaxSettings) -> bool:
@@ -485,17 +478,17 @@ class MinMaxProblem:
 
     def _factor_with_inertia_control(
         self, w_mat: FloatArray, it: _Iterate, st: MinMaxSettings
-    ) -> tuple[_Factors, float] | MinMaxStatus:
+    ) -> tuple[Factors, float] | MinMaxStatus:
         """Factors of W with the saddle inertia: a failed Cholesky of -W_zz grows eps_z, a failed one
         of the Schur complement is replaced by the modified (eigenvalue-flipped) factor, else grows
         eps_u. Returns (factors, size of the Schur modification), or INERTIA_FAILURE (eps cap, number
         of tries) or TIME_LIMIT."""
         for _ in range(MAX_INERTIA_TRIES):
-            factors, failed = self._factor(w_mat, it.eps_u, it.eps_z)
+            factors, failed = self._saddle.factor(w_mat, it.eps_u, it.eps_z)
             if factors is not None:
                 return factors, 0.0
             if failed == "u":
-                modified = self._factor_modified_u(w_mat, it.eps_z)
+                modified = self._saddle.factor_modified_u(w_mat, it.eps_z)
                 if modified is not None:
                     return modified
             if self._past_deadline(st):
@@ -510,7 +503,7 @@ class MinMaxProblem:
                     break
         return MinMaxStatus.INERTIA_FAILURE
 
-    def _newton_step(self, lin: _Linearisation, factors: _Factors, it: _Iterate, p: FloatArray,
+    def _newton_step(self, lin: _Linearisation, factors: Factors, it: _Iterate, p: FloatArray,
                      st: MinMaxSettings) -> bool:
         """One primal-dual step: the direction (:meth:`_direction`), its length to the boundary (linear
         ratios, curved constraints), halvings until F > 0, then the multipliers, the barrier parameter
@@ -564,7 +557,7 @@ class MinMaxProblem:
         it.eps_z = it.eps_z * st.eps_shrink if it.eps_z > EPS_INITIAL else 0.0
         return True
 
-    def _direction(self, lin: _Linearisation, factors: _Factors, it: _Iterate, p: FloatArray,
+    def _direction(self, lin: _Linearisation, factors: Factors, it: _Iterate, p: FloatArray,
                    st: MinMaxSettings) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]:
         """The Newton direction (dv, J dv, dlam) of the condensed system, with the predictor's barrier
         parameter (into ``it.mu``) and one second-order correction for curved constraints; also
@@ -572,12 +565,12 @@ class MinMaxProblem:
         nu, nz = self.n_u, self.n_z
         m = self.n_fu + self.n_fz
         kern = self._kern
-        lam, big_f, jac, w_mat = it.lam, lin.big_f, lin.jac, lin.w_mat
+        lam, big_f, jac = it.lam, lin.big_f, lin.jac
         # right-hand sides: -grad f - J^T S lam (mu = 0 part) and -J^T S (1/F) (per unit mu)
         rhs = np.empty((nu + nz, 2))
         rhs[:, 0] = -lin.g
         rhs[:, 1] = -(jac.T @ (self._sign * lin.inv_f)) if m else 0.0
-        sol = self._backsolve(factors, w_mat, rhs)
+        sol = self._saddle.backsolve(factors, rhs)
         dv0, dv1 = sol[:, 0], sol[:, 1]
         jdv0 = np.matmul(jac, dv0, out=self._jdv0_buf)
         if m and st.mu_schedule == "predictor":
@@ -604,19 +597,11 @@ class MinMaxProblem:
         # q (rows below -0.1 F kept) and S (lam / F) q into their buffers
         if kern.soc(f1, big_f, jdv, self._sd_buf, self._q_buf, self._sdq_buf) <= 0:
             return dv, jdv, dlam, f1.copy()  # not finite, or no correction needed
-        corr = self._backsolve(factors, w_mat, (jac.T @ self._sdq_buf).reshape(-1, 1))[:, 0]
+        corr = self._saddle.backsolve(factors, (jac.T @ self._sdq_buf).reshape(-1, 1))[:, 0]
         dv = dv + corr
         jdv = np.matmul(jac, dv, out=self._jdv_buf)
         dlam = kern.dlam(mu, lin.inv_f, lam, lin.dscale, jdv, self._q_buf, self._dlam_buf)
         return dv, jdv, dlam, None
-
-    def _zz_wrong(self, w_mat: FloatArray, tol: float) -> bool:
-        """True if W_zz + tol I is not negative definite (the max player's inertia is wrong)."""
-        nu = self.n_u
-        a = self._zz_buf
-        np.negative(w_mat[nu:, nu:], out=a)
-        a.flat[:: self.n_z + 1] += tol
-        return chol_inplace(a) is None
 
     def _curvature_step_z(
         self, v: FloatArray, lam: FloatArray, p: FloatArray, f_v: float, g: FloatArray, big_f: FloatArray,
@@ -765,105 +750,6 @@ class MinMaxProblem:
             history=history,
             first_order=first_order,
         )
-
-    def _neg_wzz_factor(self, w_mat: FloatArray, eps_z: float) -> FloatArray | None:
-        """Cholesky factor of -W_zz + eps_z I in a preallocated buffer, or None if not positive definite.
-
-        The last answer is memoised per eps_z (``_solve`` clears it whenever W changes), so the inertia
-        test, the factorisation and its retries with another eps_u share one Cholesky."""
-        memo = self._lz_memo
-        if memo is not None and memo[0] == eps_z:
-            return memo[1]
-        a = self._lz_buf
-        nu = self.n_u
-        np.negative(w_mat[nu:, nu:], out=a)
-        if eps_z:
-            a.flat[:: self.n_z + 1] += eps_z
-        lz = chol_inplace(a)
-        self._lz_memo = (eps_z, lz)
-        return lz
-
-    def _factor(
-        self, w_mat: FloatArray, eps_u: float, eps_z: float
-    ) -> tuple[_Factors, None] | tuple[None, str]:
-        """Cholesky of -W_zz + eps_z I and of the Schur complement; (None, 'z'|'u') names the failure."""
-        nu = self.n_u
-        lz = None
-        x = None
-        if self.n_z:
-            lz = self._neg_wzz_factor(w_mat, eps_z)
-            if lz is None:
-                return None, "z"
-        if nu:
-            schur = self._ls_buf
-            np.copyto(schur, w_mat[:nu, :nu])
-            if eps_u:
-                schur.flat[:: nu + 1] += eps_u
-            if self.n_z:
-                assert lz is not None
-                x = trsolve(lz, w_mat[nu:, :nu])
-                schur += x.T @ x
-            ls = chol_inplace(schur)
-            if ls is None:
-                return None, "u"
-            return (lz, x, ls), None
-        return (lz, None, None), None
-
-    def _factor_modified_u(
-        self, w_mat: FloatArray, eps_z: float
-    ) -> tuple[_Factors, float] | None:
-        """Factors with the Schur complement's eigenvalues made positive (flipped, floored at the most
-        negative one's magnitude): a modified Newton step for the min player instead of an eps_u shift.
-
-        Returns (factors, size of the modification) or None if W_zz + eps_z I is not negative definite.
-        """
-        nu = self.n_u
-        lz = None
-        x = None
-        schur = w_mat[:nu, :nu].copy()
-        if self.n_z:
-            lz = self._neg_wzz_factor(w_mat, eps_z)
-            if lz is None:
-                return None
-            x = trsolve(lz, w_mat[nu:, :nu])
-            schur += x.T @ x
-        ev, q = np.linalg.eigh(0.5 * (schur + schur.T))
-        if ev[0] > 0.0:
-            mag = ev
-            shift = 0.0
-        else:
-            floor = max(-float(ev[0]), 1e-8 * (1.0 + float(np.max(np.abs(ev)))))
-            mag = np.maximum(np.abs(ev), floor)
-            shift = 2.0 * floor
-        ls = chol((q * mag) @ q.T)
-        if ls is None:
-            return None
-        return (lz, x, ls), shift
-
-    def _backsolve(
-        self,
-        factors: _Factors,
-        w_mat: FloatArray,
-        rhs: FloatArray,
-    ) -> FloatArray:
-        """Solve W dv = rhs with the factors of :meth:`_factor` (block elimination of z)."""
-        nu = self.n_u
-        lz, x, ls = factors
-        r_u = rhs[:nu]
-        r_z = rhs[nu:]
-        out = np.empty_like(rhs)
-        if self.n_z and lz is not None:
-            t = trsolve(lz, r_z)
-            if nu and ls is not None and x is not None:
-                ru2 = r_u + x.T @ t
-                du = trsolve(ls, trsolve(ls, ru2), trans=1)
-                out[:nu] = du
-                out[nu:] = -trsolve(lz, t - x @ du, trans=1)
-            else:
-                out[nu:] = -trsolve(lz, t, trans=1)
-        elif ls is not None:
-            out[:nu] = trsolve(ls, trsolve(ls, r_u), trans=1)
-        return out
 
     def _curved_step(self, v: FloatArray, dv: FloatArray, big_f: FloatArray, jdv: FloatArray,
                      p: FloatArray, tau: float, f1: FloatArray | None = None) -> tuple[float, FloatArray]:
