@@ -38,6 +38,8 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 CompileMode = Literal["auto", "c", "none"]
 
+# The method's fixed constants (docs/SOLVER.md, "Tuning measurements behind the solver's defaults",
+# has the measurements behind the curvature-step ones).
 
 #: floor of the barrier parameter
 MU_MIN = 1e-10
@@ -59,6 +61,7 @@ CURVATURE_STEP_MAX = 2.0
 CURVATURE_BACKTRACKS = 8
 #: s / ev_top of the "shift" curvature modification (> 1)
 CURVATURE_SHIFT_FACTOR = 1.5
+
 
 @dataclass(slots=True)
 class _Iterate:
