@@ -27,10 +27,10 @@ import pytest
 import pytest_asyncio
 from sitl_kit import SITL_PATHS, SPEEDUP, STEP_TIMEOUT_SCALE, requires_sitl
 
+from autopilot_sim.config import TargetConfig
 from autopilot_sim.sitl import MODE_GUIDED, MODE_LOITER, SitlAircraftConfig, SitlTeam, SitlTeamConfig
 from autopilot_sim.sitl.mqtt_cameras import MqttBroker
 from autopilot_sim.sitl.payload import Payload, PayloadConfig
-from autopilot_sim.world import TargetConfig
 from experiments.sitl import SITL_ALTITUDES_M, gcs_overrides_for_sitl, sitl_team_defaults
 from gcs.config import GcsConfig, LinkConfig
 from gcs.daemon import Daemon
