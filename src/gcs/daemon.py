@@ -33,14 +33,14 @@ from gcs.config import GcsConfig
 from gcs.detections import Detection, detection_due
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
-from gcs.mqtt import MqttBridge
-from gcs.payloads import tick_payloads
+from gcs.mqtt import MqttBridge, status_payload
 from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter, jsonable
-from gcs.safety import may_command, safe_roll_command
+from gcs.safety import safe_roll_command
 from gcs.setpoints import SetpointStreamer, attitude_setpoint, guided_reposition, target_acceleration_setpoint
 from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
-from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
+from gcs.tick_record import TickRecord
+from gcs.tracker import Event, TickActions, TickClock, TrackerCore, ends_engagement, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
 from mavlink_io import (
     Address,
@@ -139,11 +139,8 @@ class Daemon:
         )
         self._detection_arrived = asyncio.Event()
         self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
-        self._connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
         self._tick_wall: dict[int, float] = {}
         self._latency_pending: dict[int, float] = {}
-        self._evasive_started = False
-        self._last_accel_ned = (0.0, 0.0)
         self._meta_written = False
         #: (kind, team, params) of the planner the run log's latest meta record describes
         self._meta_planner: tuple[str, tuple[int, ...], Any] | None = None
@@ -191,9 +188,10 @@ class Daemon:
         return q
 
     def operator_command(self, command: str) -> None:
-        for ev in self.core.operator_command(command):
+        events = self.core.operator_command(command)
+        for ev in events:
             self._event(ev)
-        if command == "disengage":
+        if ends_engagement(events):
             self._release_all()
 
     def stats(self) -> dict[str, Any]:
@@ -473,10 +471,9 @@ class Daemon:
 
     # -- inbound ---------------------------------------------------------------------------------
     def _on_mqtt_detection(self, det: Detection) -> None:
-        if det.sysid not in self.sysids:
+        if not self.core.on_mqtt_detection(det):
             log.warning("MQTT detection from unknown aircraft %d ignored", det.sysid)
             return
-        self.core.mqtt_detections[det.sysid] = det
         self._detection_arrived.set()
 
     def _on_message(self, msg: MavlinkMessage) -> None:
@@ -492,9 +489,9 @@ class Daemon:
             log.warning("system %d: rejected %s: %s", sysid, msg.get_type(), vs.last_rejection)
         kind = msg.get_type()
         component = msg.get_srcComponent()
-        if not self._connected[sysid] and component == 1:
-            self._connected[sysid] = True
-            self._event(Event("info", "aircraft connected", {"sysid": sysid}))
+        connected = self.core.on_heard(sysid, component)
+        if connected is not None:
+            self._event(connected)
             if self.config.link.request_streams:
                 self._spawn(self._request_streams(sysid), f"streams-{sysid}")
         if component == 1 and vs.time_boot_ms is not None:
@@ -655,31 +652,16 @@ class Daemon:
                 self.link.expire_routes()
                 self._report_kernel_drops(now)
                 self._watch_connect_peers(now, timeout)
-            for s, vs in self.vehicles.items():
-                up = vs.connected(now, timeout)
-                if self._connected[s] and not up:
-                    self._connected[s] = False
-                    self.streamer.stop(s)
-                    self._event(
-                        Event(
-                            "warning", "aircraft link lost", {"sysid": s, "silence_s": now - vs.last_heard_s}
-                        )
-                    )
+            for s, lost in self.core.links_lost(self.vehicles, now):
+                self.streamer.stop(s)
+                self._event(lost)
             if self.tlog is not None:
                 self.tlog.flush()
             if self.run_log is not None:
                 self.run_log.flush()
             if self.mqtt is not None:
-                self.mqtt.publish(
-                    "status",
-                    {
-                        "status": "online",
-                        "phase": self.core.phase.value,
-                        "authority": {str(s): a.value for s, a in self.core.authority.items()},
-                        "connected": {str(s): c for s, c in self._connected.items()},
-                    },
-                    retain=True,
-                )
+                status = status_payload(self.core.phase.value, self.core.authority, self.core.connected)
+                self.mqtt.publish("status", status, retain=True)
 
     def _watch_connect_peers(self, now: float, timeout_s: float) -> None:
         """A warning event when a ``connect`` peer has sent nothing for ``link_timeout_s`` (once per
@@ -756,7 +738,7 @@ class Daemon:
             tick = self.core.prepare_tick(k, t_ms, snapshot, now, self.clocks)
             for ev in tick.events:
                 self._event(ev)
-            if any(ev.what == "disengaged" for ev in tick.events):
+            if ends_engagement(tick.events):
                 self._release_all()
             if tick.spec is not None and tick.measurement is not None:
                 self._log_planner(tick.spec, tick.sysids, k, t_ms)
@@ -778,20 +760,26 @@ class Daemon:
                     except PlannerWorkerError as exc:
                         self._event(Event("error", "planner worker error", {"error": str(exc)}))
                         result = PlanResult(PlanStatus.FAILED, None)
-            if self.link is not None:
-                self.core.route_conflicts = self.link.route_table.conflicted_sysids(time.monotonic())
-            actions = self.core.finish_tick(tick, result, self.vehicles, time.monotonic())
-            actions.record["tick_trigger"] = trigger
-            if unbuilt:
-                actions.record["status"] = "planner_building"
+            now = time.monotonic()
+            actions = self.core.finish_tick(
+                tick,
+                result,
+                self.vehicles,
+                now,
+                route_conflicts=self.link.route_table.conflicted_sysids(now) if self.link else frozenset(),
+                trigger=trigger,
+                planner_building=unbuilt,
+                clock_offsets_ms=self.clocks.offsets(),
+            )
             self._execute(actions, t_ms, trigger_wall)
 
     def _execute(self, actions: TickActions, t_ms: int, trigger_wall: float) -> None:
-        """Carry out a tick's actions; ``t_ms`` is on the reference timeline, and each setpoint is
-        stamped with that instant on its aircraft's own clock."""
+        """Carry out a tick's actions, then write its record with the latency measured; ``t_ms`` is on
+        the reference timeline, and each setpoint is stamped with that instant on its aircraft's own
+        clock."""
         for ev in actions.events:
             self._event(ev)
-        if any(ev.what == "disengaged" for ev in actions.events):
+        if actions.disengaged:
             self._release_all()
         for s in actions.release:
             self.streamer.stop(s)
@@ -808,11 +796,10 @@ class Daemon:
             if s not in self._repositioning:
                 self._repositioning.add(s)
                 self._spawn(self._reposition(s), f"reposition-{s}")
-        self._evasive(actions, t_ms)
-        record = actions.record
-        record["latency_s"] = latency
-        record["clock_offsets_ms"] = {str(s): c for s, c in self.clocks.offsets().items()}
-        self._write_tick(record)
+        if actions.evasive_accel_ned is not None and self.link is not None:
+            target = self.config.engagement.target_sysid
+            self.link.send(target_acceleration_setpoint(target, *actions.evasive_accel_ned, t_ms), target)
+        self._write_tick(dataclasses.replace(actions.record, latency_s=latency))
 
     def _stream_setpoint(self, sysid: int, roll_mav_rad: float, t_ms: int) -> bool:
         """Send a roll setpoint for the reference instant ``t_ms``, stamped on the aircraft's own clock,
@@ -822,21 +809,6 @@ class Daemon:
             return False
         self.streamer.set(sysid, roll_mav_rad, stamp)
         return True
-
-    def _evasive(self, actions: TickActions, t_ms: int) -> None:
-        if not self.config.engagement.evasive_target or self.link is None:
-            return
-        if actions.evasive_accel_ned is not None:
-            self._last_accel_ned = actions.evasive_accel_ned
-            self._evasive_started = True
-        elif self._evasive_started:
-            actions.record["evasive_accel_source"] = "held"  # no d* this tick: the last one again
-        if self._evasive_started:  # the target holds the clock once it has had an input: answer every tick
-            n, e = self._last_accel_ned
-            self.link.send(
-                target_acceleration_setpoint(self.config.engagement.target_sysid, n, e, t_ms),
-                self.config.engagement.target_sysid,
-            )
 
     def _write_meta(self, kind: str, params: Any, **planned: Any) -> None:
         """A run-log meta record; the first one also releases the events held until then."""
@@ -862,30 +834,27 @@ class Daemon:
         reason = "planner" if previous is None else "team change" if previous[1] != team else "parameters"
         self._write_meta(spec.kind, params, team=list(team), k=k, t_s=t_ms * 1e-3, reason=reason)
 
-    def _write_tick(self, record: dict[str, Any]) -> None:
+    def _write_tick(self, record: TickRecord) -> None:
+        """The tick's record to the run log, the listeners (its run-log form) and MQTT."""
         if self.run_log is not None and not self._meta_written:
             # the first tick has no planner yet (warm-up, target not seen): its meta line says so
             self._write_meta(
-                self.config.planner.kind, None, team=None, k=record["k"], t_s=record["t_s"], reason="start"
+                self.config.planner.kind, None, team=None, k=record.k, t_s=record.t_s, reason="start"
             )
+        fields = record.log_fields()
         if self.run_log is not None:
-            self.run_log.write(record)
-        self.tick_records.append(record)
+            self.run_log.write(fields)
+        self.tick_records.append(fields)
         for q in self._tick_listeners:
-            q.put_nowait(record)
+            q.put_nowait(fields)
         if self.mqtt is not None:
-            for topic, payload in tick_payloads(record).items():
+            for topic, payload in record.payloads().items():
                 self.mqtt.publish(topic, payload)
 
     # -- outbound --------------------------------------------------------------------------------
     def _may_command(self, sysid: int) -> bool:
-        hb = self.vehicles[sysid].heartbeat
-        return may_command(
-            self.core.authority.get(sysid),
-            hb is not None and self.core.profile.in_control_mode(hb.custom_mode),
-            self.core.profile.needs_prestream,
-            self.link is not None and self.link.route_conflicted(sysid),
-        )
+        conflicted = self.link is not None and self.link.route_conflicted(sysid)
+        return self.core.may_command(sysid, self.vehicles[sysid], conflicted)
 
     def _send_setpoint(self, sysid: int, roll_mav_rad: float, stamp_ms: int) -> bool:
         """Send one SET_ATTITUDE_TARGET if (and only if) the safety rules allow it."""
@@ -988,13 +957,11 @@ class Daemon:
     def _release_all(self) -> None:
         """Stop every stream; command the configured fall-back mode if any."""
         self.streamer.stop_all()
-        mode_name = self.config.safety.disengage_mode
-        if mode_name == "none" or self.link is None:
+        mode = self.core.fallback_mode()
+        if mode is None or self.link is None:
             return
-        profile = self.core.profile
-        mode = profile.loiter_mode if mode_name == "loiter" else profile.rtl_mode
         for s in self.sysids:
-            if self._connected[s]:
+            if self.core.connected[s]:
                 self._spawn(
                     self.link.command_long(
                         s,

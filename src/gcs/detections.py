@@ -19,6 +19,7 @@ __all__ = [
     "DETECTION_SCHEMA_VERSION",
     "DUE_FRACTION",
     "Detection",
+    "DetectionView",
     "detection_due",
     "detection_from_geo_status",
     "detection_from_mqtt",
@@ -59,6 +60,19 @@ class Detection:
     slant_range_m: float = math.nan
     cov_en_m2: FloatArray | None = None
     source: str = "mavlink"
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionView:
+    """A detection in the planner frame (East-North about the origin [m]) with its eq. (6) covariance
+    [m^2], ``age_s`` old at its tick (on the reference timeline)."""
+
+    sysid: int
+    east_m: float
+    north_m: float
+    cov_en_m2: FloatArray
+    age_s: float
+    source: str
 
 
 def _valid_latlon(lat: float, lon: float) -> bool:

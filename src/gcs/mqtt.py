@@ -1,23 +1,9 @@
-"""Optional MQTT bridge (aiomqtt): detections and operator commands in; state, plan, wind, metrics
-and daemon status out. Schemas are versioned (``"v": 1``) and documented in the README.
-
-Topics under ``<prefix>`` (default ``gcs``):
-
-- in  ``<prefix>/detections``: ``{"aircraft": sysid, "time_boot_ms": int, "lat": deg, "lon": deg,
-  "alt": m AMSL[, "cov_en_m2": [[a, b], [b, c]]][, "v": 1]}`` (see :mod:`gcs.detections`).
-- in  ``<prefix>/command``: ``{"command": "engage" | "disengage"}``.
-- out ``<prefix>/state``: ``{"v", "k", "t_s", "phase", "aircraft": [{"sysid", "east_m", "north_m",
-  "psi_rad", "phi_rad", "commanded"}], "target_estimate_en_m", "target_velocity_en_mps",
-  "fused_target_en_m", "fused_cov_en_m2", "detections": [{"sysid", "east_m", "north_m", "cov_en_m2",
-  "age_s", "source"}]}``.
-- out ``<prefix>/plan``: ``{"v", "k", "t_s", "status", "sysids", "roll_cmd_mav_rad",
-  "worst_case_accel_en_mps2", "planned_paths_en_m", "worst_case_target_path_en_m"}``.
-- out ``<prefix>/wind``: ``{"v", "k", "t_s", "wind_estimate_en_mps"}``.
-- out ``<prefix>/metrics``: ``{"v", "k", "t_s", "solve_time_s", "latency_s", "iterations", "attempts"}``.
-- out ``<prefix>/status`` (retained; ``offline`` as last will): ``{"v", "status", "phase", "authority"}``.
-
-The per-tick payloads (state, plan, wind, metrics) are built by :func:`gcs.payloads.tick_payloads`,
-which the operator's web view shares; fields added since v1 are additive.
+"""Optional MQTT bridge (aiomqtt): detections and operator commands in; state, plan, wind, metrics,
+events and daemon status out, under ``<prefix>`` (default ``gcs``). The topics and their payloads
+(schema version :data:`MQTT_SCHEMA_VERSION`, the ``"v"`` of every message) are documented in
+docs/MQTT.md; the code that builds them sits with their fields: the per-tick topics in
+:mod:`gcs.tick_record` (:data:`gcs.tick_record.TICK_TOPIC_FIELDS`), the status here
+(:func:`status_payload`), the detections parsed in :mod:`gcs.detections`.
 
 The connection is retried forever every ``reconnect_s``; outbound messages wait in a bounded queue that
 drops the oldest, so a dead broker never slows the daemon. Bad payloads are counted and ignored.
@@ -29,7 +15,7 @@ import asyncio
 import json
 import logging
 import ssl
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,11 +24,29 @@ import aiomqtt
 from gcs.config import MqttConfig
 from gcs.detections import Detection, detection_from_mqtt
 from gcs.recorder import jsonable
+from gcs.safety import Authority
 
-__all__ = ["MQTT_SCHEMA_VERSION", "MqttBridge", "MqttStats"]
+__all__ = ["MQTT_SCHEMA_VERSION", "STATUS_FIELDS", "MqttBridge", "MqttStats", "status_payload"]
 
 MQTT_SCHEMA_VERSION = 1
+#: the fields of the retained ``status`` topic's payload while the daemon runs (the MQTT bridge adds
+#: ``"v"``; its last will and its last message are ``{"v", "status": "offline"}``).
+STATUS_FIELDS = ("status", "phase", "authority", "connected")
 log = logging.getLogger("gcs.mqtt")
+
+
+def status_payload(
+    phase: str, authority: Mapping[int, Authority], connected: Mapping[int, bool]
+) -> dict[str, object]:
+    """The ``status`` payload of a running daemon: its engagement phase, and per aircraft (keyed by
+    its sysid as a string) the authority over it and whether its link is up."""
+    values = (
+        "online",
+        phase,
+        {str(s): a.value for s, a in authority.items()},
+        {str(s): c for s, c in connected.items()},
+    )
+    return dict(zip(STATUS_FIELDS, values, strict=True))
 
 
 @dataclass(slots=True)

@@ -3,7 +3,8 @@ states, eq. 5, and the eq. (7) fusion of camera geolocations, each with the cova
 computed from its own aircraft's telemetry), and the engagement state machine with its failsafes.
 
 The daemon feeds it vehicle states and planner results and executes the actions it returns (mode
-requests, commands, events); nothing here touches a socket, a clock or the planner worker.
+requests, commands, events) and writes the tick's record (:class:`gcs.tick_record.TickRecord`) it
+builds; nothing here touches a socket, a clock or the planner worker.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import collections
 import dataclasses
 import enum
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,10 +25,11 @@ from gcs.airspeed import AirspeedEstimate, AirspeedEstimator
 from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection
+from gcs.detections import Detection, DetectionView
 from gcs.planning import PlannerSpec
-from gcs.safety import Authority, FailureCounter, fresh_detections, safe_roll_command
+from gcs.safety import Authority, FailureCounter, fresh_detections, may_command, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
+from gcs.tick_record import TickRecord
 from gcs.vehicle import REBOOT_JUMP_MS, VehicleState
 from gcs.window import MeasurementWindow, WindowEntry
 from planner import (
@@ -42,6 +44,7 @@ from planner import (
 from planner.geolocation import camera_geolocation_covariance, fuse_geolocations
 
 __all__ = [
+    "DISENGAGED",
     "DetectionView",
     "Event",
     "Phase",
@@ -49,6 +52,8 @@ __all__ = [
     "TickClock",
     "TickInput",
     "TrackerCore",
+    "ends_engagement",
+    "telemetry_time_ms",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -157,18 +162,6 @@ class Event:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True)
-class DetectionView:
-    """A detection in the planner frame with its eq. (6) covariance."""
-
-    sysid: int
-    east_m: float
-    north_m: float
-    cov_en_m2: FloatArray
-    age_s: float
-    source: str
-
-
 @dataclass(slots=True)
 class _Session:
     """One planner run over consecutive ticks for a fixed set of aircraft."""
@@ -202,23 +195,39 @@ class TickInput:
     target_measured: bool = True
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class TickActions:
-    """What the daemon must do after planning tick k."""
+    """What the daemon must do after planning tick k, and the tick's record."""
 
-    commands_mav_rad: dict[int, float] = field(default_factory=dict)
+    #: the tick's record (its ``latency_s`` is the shell's to fill in, with dataclasses.replace).
+    record: TickRecord
+    commands_mav_rad: Mapping[int, float] = field(default_factory=dict)
     #: PX4: setpoints streamed to aircraft whose OFFBOARD request is in flight (not yet flown).
-    prestream_mav_rad: dict[int, float] = field(default_factory=dict)
-    mode_requests: list[int] = field(default_factory=list)
-    release: list[int] = field(default_factory=list)
+    prestream_mav_rad: Mapping[int, float] = field(default_factory=dict)
+    mode_requests: tuple[int, ...] = ()
+    release: tuple[int, ...] = ()
+    #: the worst-case acceleration d* (North, East [m/s^2]) to send to an evasive target: this tick's,
+    #: or, once one was sent, the last one again (the emulated target holds its clock once it has had
+    #: an input, so it is answered every tick); None: nothing to send.
     evasive_accel_ned: tuple[float, float] | None = None
-    #: the PlanStatus value of the result the evasive d* comes from ("fallback": the previous plan's)
-    evasive_accel_source: str | None = None
-    events: list[Event] = field(default_factory=list)
-    record: dict[str, Any] = field(default_factory=dict)
+    events: tuple[Event, ...] = ()
     #: ArduPilot: the guided loiter point (lat [deg], lon [deg], alt AMSL [m]) of each commanded
     #: aircraft, on the target estimate (guided_loiter_points)
-    loiter_points: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    loiter_points: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)
+
+    @property
+    def disengaged(self) -> bool:
+        """The tick ended the engagement: every stream stops and the fall-back mode is commanded."""
+        return ends_engagement(self.events)
+
+
+#: the ``what`` of the event that ends an engagement (TrackerCore._disengage).
+DISENGAGED = "disengaged"
+
+
+def ends_engagement(events: Sequence[Event]) -> bool:
+    """Whether ``events`` include a disengagement (the daemon then releases every aircraft)."""
+    return any(ev.what == DISENGAGED for ev in events)
 
 
 class TrackerCore:
@@ -240,8 +249,8 @@ class TrackerCore:
         #: aircraft an operator engage handed over whatever their mode (see _may_take_over).
         self.operator_granted: set[int] = set()
         self.authority: dict[int, Authority] = dict.fromkeys(self.sysids, Authority.STANDBY)
-        #: aircraft whose MAVLink sources conflict (gcs.authority.RouteTable): never commanded.
-        self.route_conflicts: set[int] = set()
+        #: per aircraft: its autopilot heard within link.link_timeout_s (on_heard, links_lost).
+        self.connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
         self.failures = FailureCounter(config.safety.max_consecutive_failures)
         self.session: _Session | None = None
         #: aircraft left out of the current plan because their telemetry was too old at the tick.
@@ -250,7 +259,10 @@ class TrackerCore:
         #: when none are configured) and the altitude each aircraft was last planned with [m].
         self._height_samples: dict[int, collections.deque[float]] = {}
         self.altitudes_m: dict[int, float] = {}
+        #: per aircraft: the latest detection its camera sent over MQTT (on_mqtt_detection).
         self.mqtt_detections: dict[int, Detection] = {}
+        #: the last worst-case acceleration d* sent to an evasive target (North, East) [m/s^2].
+        self._evasive_accel_ned: tuple[float, float] | None = None
         p = config.planner
         self.noise = GeolocationNoise(p.sigma_position_m, p.sigma_altitude_m, math.radians(p.sigma_euler_deg))
         self.options = SolverOptions(
@@ -293,6 +305,55 @@ class TrackerCore:
                     "info", "origin set from HOME_POSITION", {"sysid": s, **self.frame.origin.as_dict()}
                 )
         return None
+
+    # -- links and inputs ------------------------------------------------------------------------
+    def on_heard(self, sysid: int, component: int) -> Event | None:
+        """A message of aircraft ``sysid`` arrived from ``component``: its autopilot (component 1)
+        heard while not connected makes it connected (the daemon then asks for its streams)."""
+        if component != 1 or self.connected.get(sysid, True):
+            return None
+        self.connected[sysid] = True
+        return Event("info", "aircraft connected", {"sysid": sysid})
+
+    def links_lost(self, vehicles: Mapping[int, VehicleState], now_s: float) -> list[tuple[int, Event]]:
+        """The connected aircraft not heard for link.link_timeout_s of wall time at ``now_s``, each with
+        its event; they are no longer connected (their setpoints stop)."""
+        timeout = self.config.link.link_timeout_s
+        lost = []
+        for s, vs in vehicles.items():
+            if self.connected.get(s) and not vs.connected(now_s, timeout):
+                self.connected[s] = False
+                silence = now_s - vs.last_heard_s
+                lost.append((s, Event("warning", "aircraft link lost", {"sysid": s, "silence_s": silence})))
+        return lost
+
+    def on_mqtt_detection(self, det: Detection) -> bool:
+        """Keep a detection that arrived over MQTT for the next ticks; False (ignored) when it names
+        an aircraft that is not configured."""
+        if det.sysid not in self.sysids:
+            return False
+        self.mqtt_detections[det.sysid] = det
+        return True
+
+    def may_command(self, sysid: int, vs: VehicleState | None, route_conflicted: bool) -> bool:
+        """Whether a setpoint may go to aircraft ``sysid`` (latest state ``vs``) now (gcs.safety.
+        may_command): controlled and in the control mode by its latest HEARTBEAT, or pre-streaming a
+        PX4 OFFBOARD request; never while its MAVLink sources conflict (``route_conflicted``)."""
+        hb = None if vs is None else vs.heartbeat
+        return may_command(
+            self.authority.get(sysid),
+            hb is not None and self.profile.in_control_mode(hb.custom_mode),
+            self.profile.needs_prestream,
+            route_conflicted,
+        )
+
+    def fallback_mode(self) -> tuple[int, int] | None:
+        """The mode (base, custom) commanded to every connected aircraft when the engagement ends
+        (safety.disengage_mode), None when they are left in theirs."""
+        name = self.config.safety.disengage_mode
+        if name == "none":
+            return None
+        return self.profile.loiter_mode if name == "loiter" else self.profile.rtl_mode
 
     # -- authority -------------------------------------------------------------------------------
     def on_heartbeat(self, vs: VehicleState) -> Event | None:
@@ -361,7 +422,7 @@ class TrackerCore:
             if a in (Authority.CONTROLLED, Authority.REQUESTING):
                 self.authority[s] = Authority.STANDBY
         self.session = None
-        return [Event("warning", "disengaged", {"reason": why, "latched": latch})]
+        return [Event("warning", DISENGAGED, {"reason": why, "latched": latch})]
 
     def released(self) -> list[int]:
         return [s for s, a in self.authority.items() if a is not Authority.CONTROLLED]
@@ -816,23 +877,47 @@ class TrackerCore:
 
     # -- after planning --------------------------------------------------------------------------
     def finish_tick(
-        self, tick: TickInput, result: PlanResult | None, vehicles: Mapping[int, VehicleState], now_s: float
+        self,
+        tick: TickInput,
+        result: PlanResult | None,
+        vehicles: Mapping[int, VehicleState],
+        now_s: float,
+        *,
+        route_conflicts: Collection[int] = frozenset(),
+        trigger: str = "",
+        planner_building: bool = False,
+        clock_offsets_ms: Mapping[int, int] | None = None,
     ) -> TickActions:
-        """Failsafes, engagement and the commands of tick k."""
-        actions = TickActions(events=[])
+        """Failsafes, engagement and the commands of tick k, and its record.
+
+        Args:
+            tick: prepare_tick's result for tick k.
+            result: the planner's result for it (None: not planned).
+            vehicles: the latest vehicle states; ``now_s`` the wall clock (time.monotonic) [s].
+            route_conflicts: aircraft whose MAVLink sources conflict now (gcs.authority.RouteTable):
+                neither commanded nor asked for control.
+            trigger: how the tick was found (TickClock.last_trigger), for the record.
+            planner_building: the tick went unplanned because its planner was not loaded yet.
+            clock_offsets_ms: the known boot-clock offsets (gcs.clock_sync), for the record.
+        """
+        events: list[Event] = []
+        release: set[int] = set()
+        mode_requests: list[int] = []
+        commands: dict[int, float] = {}
+        prestream: dict[int, float] = {}
+        evasive: tuple[float, float] | None = None
+        evasive_source: str | None = None
         all_ready = all(self.ready(vehicles.get(s), now_s) for s in self.sysids)
         counted = result is not None and result.status is not PlanStatus.WARMING_UP
         if counted and self.failures.record(result is not None and result.solved):
-            actions.events.extend(
-                self._disengage(f"{self.failures.consecutive} consecutive planner failures", latch=True)
-            )
-            actions.release = list(self.sysids)
+            why = f"{self.failures.consecutive} consecutive planner failures"
+            events.extend(self._disengage(why, latch=True))
+            release.update(self.sysids)
         want = self.config.engagement.auto_engage or self.operator_engage
         if self.phase is Phase.IDLE and want and all_ready and tick.fused_en_m is not None:
             self.phase = Phase.ENGAGED
-            actions.events.append(Event("info", "engaging", {"sysids": list(self.sysids)}))
+            events.append(Event("info", "engaging", {"sysids": list(self.sysids)}))
         session = self.session
-        commands_paper: list[float] = []
         if (
             self.phase is Phase.ENGAGED
             and result is not None
@@ -843,24 +928,28 @@ class TrackerCore:
             for j, s in enumerate(tick.sysids):
                 auth = self.authority[s]
                 u = safe_roll_command(float(result.roll_commands_rad[j]), self.roll_limit_rad)
-                if s in self.route_conflicts:
+                if s in route_conflicts:
                     continue  # its sources conflict: neither commanded nor asked for control
                 if auth is Authority.STANDBY and self._may_take_over(s, vehicles.get(s)):
                     self.operator_granted.discard(s)
                     self.authority[s] = Authority.REQUESTING
-                    actions.mode_requests.append(s)
+                    mode_requests.append(s)
                 if self.authority[s] is Authority.REQUESTING and self.profile.needs_prestream:
                     if u is not None:
-                        actions.prestream_mav_rad[s] = frames.mav_roll_from_paper(u)
+                        prestream[s] = frames.mav_roll_from_paper(u)
                 elif auth is Authority.CONTROLLED and u is not None:
-                    actions.commands_mav_rad[s] = frames.mav_roll_from_paper(u)
+                    commands[s] = frames.mav_roll_from_paper(u)
                     self._applied[s] = u
-                    commands_paper.append(u)
             if self.config.engagement.evasive_target and result.worst_case_target_accel_mps2 is not None:
                 accel = np.asarray(result.worst_case_target_accel_mps2, dtype=np.float64)
                 if accel.shape == (2,) and np.all(np.isfinite(accel)):
-                    actions.evasive_accel_ned = frames.enu_accel_to_ned(accel)
-                    actions.evasive_accel_source = result.status.value
+                    evasive = frames.enu_accel_to_ned(accel)
+                    evasive_source = result.status.value
+        if self.config.engagement.evasive_target:
+            if evasive is not None:
+                self._evasive_accel_ned = evasive
+            elif self._evasive_accel_ned is not None:  # no d* this tick: the last one again
+                evasive, evasive_source = self._evasive_accel_ned, "held"
         # everything not commanded stops streaming, except a PX4 pre-stream in flight (stopping it
         # would make the OFFBOARD request fail)
         prestreaming = {
@@ -868,20 +957,59 @@ class TrackerCore:
             for s in self.sysids
             if self.profile.needs_prestream and self.authority[s] is Authority.REQUESTING
         }
-        actions.release = sorted(
-            set(actions.release)
-            | {s for s in self.sysids if s not in actions.commands_mav_rad and s not in prestreaming}
-        )
+        release.update(s for s in self.sysids if s not in commands and s not in prestreaming)
         self._predicted_target = self._predict_target(tick, result)
-        actions.loiter_points = self.guided_loiter_points(tick, result, actions)
-        actions.record = self._record(tick, result, actions)
-        return actions
+        n = len(tick.sysids)
+        commanded = tuple(s for s in tick.sysids if s in commands)
+        est = None if result is None else result.state_estimate
+        record = TickRecord(
+            k=tick.k,
+            t_s=tick.t_ms * 1e-3,
+            phase=self.phase.value,
+            sysids=tuple(tick.sysids),
+            commanded_sysids=commanded,
+            uav_states=tuple(tuple(row) for row in tick.uav_states),
+            detections=tuple(tick.detections),
+            fused_target_en_m=tick.fused_en_m,
+            target_measured=tick.target_measured,
+            fused_cov_en_m2=tick.fused_cov_m2,
+            state_estimate=est,
+            wind_estimate_en_mps=None if result is None else result.wind_estimate_mps,
+            worst_case_accel_en_mps2=None if result is None else result.worst_case_target_accel_mps2,
+            predicted_states=None if result is None else result.predicted_states,
+            roll_cmd_mav_rad=tuple(commands[s] for s in tick.sysids) if n and len(commanded) == n else None,
+            status="planner_building"
+            if planner_building
+            else "no_measurement"
+            if result is None
+            else result.status.value,
+            iterations=0 if result is None else result.iterations,
+            attempts=0 if result is None else result.attempts,
+            solve_time_s=0.0 if result is None else result.solve_time_s,
+            first_attempt_converged=False if result is None else result.first_attempt_converged,
+            first_order_stationary=False if result is None else result.first_order_stationary,
+            verified_minmax=False if result is None else result.verified_minmax,
+            evasive_accel_source=evasive_source,
+            latency_s=None,
+            tick_trigger=trigger,
+            clock_offsets_ms=tuple((clock_offsets_ms or {}).items()),
+        )
+        return TickActions(
+            record=record,
+            commands_mav_rad=commands,
+            prestream_mav_rad=prestream,
+            mode_requests=tuple(mode_requests),
+            release=tuple(sorted(release)),
+            evasive_accel_ned=evasive,
+            events=tuple(events),
+            loiter_points=self.guided_loiter_points(tick, result, commands),
+        )
 
     def guided_loiter_points(
         self,
         tick: TickInput,
         result: PlanResult | None,
-        actions: TickActions,
+        commands_mav_rad: Mapping[int, float],
     ) -> dict[int, tuple[float, float, float]]:
         """Where each commanded ArduPilot aircraft's own GUIDED navigation should loiter (DO_REPOSITION,
         once per tick while it is commanded): on the target estimate x_hat_{k|k} (else the fused
@@ -893,7 +1021,7 @@ class TrackerCore:
         if (
             self.profile.name != "ardupilot"
             or self.frame is None
-            or not actions.commands_mav_rad
+            or not commands_mav_rad
             or tick.spec is None
         ):
             return {}
@@ -907,7 +1035,7 @@ class TrackerCore:
             return {}
         points = {}
         for j, s in enumerate(tick.sysids):
-            if s in actions.commands_mav_rad:
+            if s in commands_mav_rad:
                 up = self._ground_up_m + tick.spec.params.altitudes_m[j]
                 points[s] = self.frame.geodetic_from_enu(east, north, up)
         return points
@@ -921,56 +1049,3 @@ class TrackerCore:
         x = np.asarray(est, dtype=np.float64)
         predicted = x[4 * n : 4 * n + 2] + self.config.planner.sample_period_s * x[4 * n + 2 : 4 * n + 4]
         return (tick.k + 1, predicted) if np.all(np.isfinite(predicted)) else None
-
-    def _record(self, tick: TickInput, result: PlanResult | None, actions: TickActions) -> dict[str, Any]:
-        n = len(tick.sysids)
-        est = None if result is None else result.state_estimate
-        commanded = [s for s in tick.sysids if s in actions.commands_mav_rad]
-        roll_mav = (
-            [actions.commands_mav_rad[s] for s in tick.sysids]
-            if commanded == list(tick.sysids) and n
-            else None
-        )
-        return {
-            "kind": "tick",
-            "k": tick.k,
-            "t_s": tick.t_ms * 1e-3,
-            "engaged": bool(commanded),
-            "phase": self.phase.value,
-            "sysids": list(tick.sysids),
-            "commanded_sysids": commanded,
-            "uav_states": tick.uav_states,
-            "detections": [
-                {
-                    "sysid": d.sysid,
-                    "east_m": d.east_m,
-                    "north_m": d.north_m,
-                    "cov_en_m2": d.cov_en_m2,
-                    "age_s": d.age_s,
-                    "source": d.source,
-                }
-                for d in tick.detections
-            ],
-            "fused_target_en_m": tick.fused_en_m,
-            "target_measured": tick.target_measured,
-            "fused_cov_en_m2": tick.fused_cov_m2,
-            "state_estimate": est,
-            "target_estimate_en_m": None if est is None or len(est) < 4 * n + 2 else est[4 * n : 4 * n + 2],
-            "wind_estimate_en_mps": None if result is None else result.wind_estimate_mps,
-            "worst_case_accel_en_mps2": None if result is None else result.worst_case_target_accel_mps2,
-            # x_{k:k+K|k}: the planned aircraft paths and the target's path under the worst case d*
-            "predicted_states": None if result is None else result.predicted_states,
-            "roll_cmd_paper_rad": None
-            if roll_mav is None
-            else [frames.paper_roll_from_mav(r) for r in roll_mav],
-            "roll_cmd_mav_rad": roll_mav,
-            "status": "no_measurement" if result is None else result.status.value,
-            "iterations": 0 if result is None else result.iterations,
-            "attempts": 0 if result is None else result.attempts,
-            "solve_time_s": 0.0 if result is None else result.solve_time_s,
-            "first_attempt_converged": False if result is None else result.first_attempt_converged,
-            "first_order_stationary": False if result is None else result.first_order_stationary,
-            "verified_minmax": False if result is None else result.verified_minmax,
-            "evasive_accel_source": actions.evasive_accel_source,
-            "latency_s": None,
-        }

@@ -38,8 +38,8 @@ from web_kit import (
 
 from gcs.cli import build_parser, config_from_args
 from gcs.errors import ConfigError
-from gcs.payloads import tick_payloads
 from gcs.recorder import RunLog, jsonable
+from gcs.tick_record import tick_payloads
 from gcs.web import ViewHub, open_replay, read_replay, tick_message
 
 TOKEN = "a-test-token-0123456789"

@@ -6,7 +6,7 @@ Messages on ``/ws`` (JSON text frames, ``"type"`` first):
 - ``hello``: ``{"mode": "live" | "replay", "session", "sysids", "sample_period_s", "future_horizon",
   "planner", "commands": bool}`` (also ``GET /api/config``); a new ``session`` means a new daemon.
 - ``tick``: ``{"k", "t_s", "state", "plan", "wind", "metrics"}``, the MQTT payloads of the tick
-  (:func:`gcs.payloads.tick_payloads`), at the tick rate.
+  (:func:`gcs.tick_record.tick_payloads`), at the tick rate.
 - ``aircraft``: ``{"t_s", "phase", "origin", "aircraft": [{"sysid", "east_m", "north_m", "up_m",
   "psi_rad", "phi_rad", "ground_speed_mps", "mode", "armed", "link", "silence_s", "authority",
   "commanded"}]}`` at the telemetry rate throttled to ``[web] aircraft_rate_hz``.

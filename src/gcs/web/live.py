@@ -1,7 +1,7 @@
 """The live view of a running daemon: its ticks, events and aircraft pushed to :class:`ViewHub`.
 
 Three loops, run as named tasks in the daemon's task group: ``web-ticks`` (every tick record, built
-into the MQTT payloads by :func:`gcs.payloads.tick_payloads`), ``web-events`` (every event record)
+into the MQTT payloads by :func:`gcs.tick_record.tick_payloads`), ``web-events`` (every event record)
 and ``web-aircraft`` (each aircraft's position, heading, mode, link state and authority sampled from
 the vehicle states at ``aircraft_rate_hz``: the telemetry rate throttled to a few Hz, sent only when
 something changed). None of them can delay a tick: they read queues the tick path fills without
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from gcs.config import WebConfig
 from gcs.frames import paper_heading_from_mav_yaw, paper_roll_from_mav
-from gcs.payloads import tick_payloads
+from gcs.tick_record import tick_payloads
 from gcs.vehicle import VehicleState
 from gcs.web.hub import ViewHub
 from gcs.web.modes import mode_name
