@@ -1,6 +1,7 @@
 """The daemon: one asyncio.TaskGroup owning the links, the tracker tick loop, the planner worker, the
 MQTT bridge and the recorders. The decisions live in :class:`gcs.tracker.TrackerCore`; this module is
-the imperative shell that executes them.
+the imperative shell that executes them and writes each tick's record (:class:`gcs.tick_record.
+TickRecord`, to which it adds only the latency it measures) to the run log, the listeners and MQTT.
 
 Tasks (all named): ``rx-<i>`` per endpoint, ``gcs-heartbeat``, ``link-monitor``, ``tracker``, ``mqtt``,
 ``stop-watch``, and short-lived ``streams-<sysid>`` / ``take-control-<sysid>`` / ``release-<sysid>``.
@@ -150,7 +151,8 @@ class Daemon:
         self.ticks_dropped = 0
         #: the latest event records (oldest dropped beyond RECENT_EVENTS).
         self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EVENTS)
-        #: the latest tick records (oldest dropped beyond RECENT_TICKS).
+        #: the latest tick records in their run-log form (TickRecord.log_fields; oldest dropped beyond
+        #: RECENT_TICKS).
         self.tick_records: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_TICKS)
         #: ticks that waited detection_wait_s for a due detection that did not come
         self.detection_waits_timed_out = 0
@@ -176,7 +178,7 @@ class Daemon:
         self._stop.set()
 
     def subscribe_ticks(self) -> asyncio.Queue[dict[str, Any]]:
-        """A queue receiving every tick record (for tests and tools)."""
+        """A queue receiving every tick record in its run-log form (for tests and tools)."""
         q: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
         self._tick_listeners.append(q)
         return q
