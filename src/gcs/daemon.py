@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from gcs.authority import RouteEvent, RouteTable, pins_from
 from gcs.clock_sync import ClockEvent, ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection, detection_due
+from gcs.detections import Detection
 from gcs.errors import CommandError, PlannerWorkerError
 from gcs.link import STREAMED_MESSAGE_IDS, MavlinkLink, signing_config_from
 from gcs.mqtt import MqttBridge, status_payload
@@ -711,13 +711,7 @@ class Daemon:
         wait_s = self.config.engagement.detection_wait_s
         deadline = time.monotonic() + wait_s
         while True:
-            expecting = []
-            for s, vs in self.vehicles.items():
-                det = vs.detection
-                det_ms = None if det is None else self.clocks.to_reference(s, det.time_boot_ms)
-                due = det_ms is not None and detection_due(det_ms, vs.detection_interval_ms, t_ms)
-                if due and det_ms is not None and det_ms < t_ms:
-                    expecting.append(s)
+            expecting = self.core.detections_awaited(self.vehicles, t_ms, self.clocks)
             remaining = deadline - time.monotonic()
             if not expecting or remaining <= 0.0:
                 if expecting:

@@ -25,7 +25,7 @@ from gcs.airspeed import AirspeedEstimate, AirspeedEstimator
 from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection, DetectionView
+from gcs.detections import Detection, DetectionView, detection_due
 from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, may_command, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
@@ -334,6 +334,23 @@ class TrackerCore:
             return False
         self.mqtt_detections[det.sysid] = det
         return True
+
+    def detections_awaited(
+        self, vehicles: Mapping[int, VehicleState], t_ms: int, clocks: ClockSync | None = None
+    ) -> list[int]:
+        """The aircraft whose camera's next detection is due at the tick at ``t_ms`` (reference
+        timeline; gcs.detections.detection_due) and has not arrived yet: the tick waits for them, at
+        most engagement.detection_wait_s. A free-running camera whose next one is not due is not
+        waited for."""
+        awaited = []
+        for s, vs in vehicles.items():
+            det = vs.detection
+            if det is None:
+                continue
+            det_ms = det.time_boot_ms if clocks is None else clocks.to_reference(s, det.time_boot_ms)
+            if det_ms is not None and det_ms < t_ms and detection_due(det_ms, vs.detection_interval_ms, t_ms):
+                awaited.append(s)
+        return awaited
 
     def may_command(self, sysid: int, vs: VehicleState | None, route_conflicted: bool) -> bool:
         """Whether a setpoint may go to aircraft ``sysid`` (latest state ``vs``) now (gcs.safety.

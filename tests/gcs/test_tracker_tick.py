@@ -451,3 +451,26 @@ def test_may_command(authority: Authority, mode: int, profile: str, conflicted: 
 ])
 def test_fallback_mode(profile: str, setting: str, mode: tuple[int, int] | None) -> None:
     assert core(engagement={"profile": profile}, safety={"disengage_mode": setting}).fallback_mode() == mode
+
+
+AWAITED = [
+    # (latest detection [ms], camera interval [ms], awaited at the tick of 10 000 ms)
+    ("5 Hz camera, the tick's detection not here yet", 9_800, 200, True),
+    ("the tick's detection already here", 10_000, 200, False),
+    ("free-running 10 Hz camera, next one 70 ms after the tick", 9_970, 100, False),
+    ("next one within a fifth of an interval after the tick", 9_820, 200, True),
+    ("camera period not known yet", 9_800, None, False),
+    ("silent camera (last one 1 s ago)", 9_000, 200, False),
+    ("no detection at all", None, 200, False),
+]
+
+
+@pytest.mark.parametrize(("det_ms", "interval_ms", "awaited"), [c[1:] for c in AWAITED],
+                         ids=[c[0] for c in AWAITED])
+def test_detections_awaited(det_ms: int | None, interval_ms: int | None, awaited: bool) -> None:
+    det_age = None if det_ms is None else T_MS - det_ms
+    vs = dataclasses.replace(vehicle(2, det_age_ms=det_age), detection_interval_ms=interval_ms)
+    c = core()
+    assert c.detections_awaited({2: vs}, T_MS) == ([2] if awaited else [])
+    # on a clock whose offset is unknown, nothing can be placed on the timeline: nothing awaited
+    assert c.detections_awaited({2: vs}, T_MS, OneClockKnown()) == []  # type: ignore[arg-type]
