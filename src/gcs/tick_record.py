@@ -75,7 +75,8 @@ DETECTION_FIELDS = ("sysid", "east_m", "north_m", "cov_en_m2", "age_s", "source"
 
 @dataclass(frozen=True, slots=True)
 class TickRecord:
-    """Tick k (at ``t_s`` on the reference timeline [s]) as the tracker saw and decided it.
+    """Tick k (at ``t_s`` on the reference timeline [s]) as the tracker saw and decided it: built once
+    (its arrays are the tracker's and the planner's results of the tick, which nothing writes after).
 
     Attributes:
         k, t_s: the tick and its instant k T_s [s].
