@@ -22,6 +22,7 @@ from autopilot_sim.sitl.measured import (
     SITL_AIRSPEED_CRUISE_MPS,
     SITL_AIRSPEED_MIN_MPS,
     SITL_GROUNDSPEED_MPS,
+    SITL_HEADING_RATE_GAIN_MPS2,
     SITL_ROLL_TIME_CONSTANT_S,
 )
 from gcs.config import EngagementConfig, PlannerConfig
@@ -43,6 +44,7 @@ def gcs_overrides_for_sitl(
         "planner": {
             "airspeeds_mps": (SITL_GROUNDSPEED_MPS,),
             "roll_bandwidth_per_s": 1.0 / SITL_ROLL_TIME_CONSTANT_S,
+            "heading_rate_gain_mps2": SITL_HEADING_RATE_GAIN_MPS2,
             "altitudes_m": tuple(altitudes_m),
             "time_budget_s": planner.time_budget_s / speedup,
         },

@@ -201,6 +201,11 @@ class PlannerConfig:
         roll_bandwidth_per_s: alpha_phi of eq. (2) [1/s], the same for all aircraft. The default is
             1 / 0.46 s, the roll time constant identified from the bundled emulator's step response
             (``autopilot_sim.ROLL_TIME_CONSTANT_S``); identify your own aircraft's and set it.
+        heading_rate_gain_mps2: alpha_g of eq. (2), the heading rate per unit roll and inverse
+            airspeed, psi_dot = (alpha_g / s) phi [m/s^2]. The paper takes gravity (9.81, the default):
+            a coordinated turn in the small-angle approximation. An autopilot whose aircraft turns
+            more slowly at a given bank (sideslip, a loose turn coordination) flies wider than
+            planned: identify it from flight (the course rate against roll, docs/SITL.md) and set it.
         max_roll_deg: u_bar [deg], also the hard clamp on every command sent.
         beta1, beta2: weights of the stage cost g(x), eq. (9) (Table 1).
         lambda_u, lambda_n: weights of eq. (10) (Table 1).
@@ -241,6 +246,7 @@ class PlannerConfig:
     airspeeds_mps: tuple[float, ...] = ()
     altitudes_m: tuple[float, ...] = ()
     roll_bandwidth_per_s: float = 1.0 / 0.46
+    heading_rate_gain_mps2: float = 9.81
     max_roll_deg: float = 35.0
     beta1: float = 0.04
     beta2: float = 0.002
@@ -278,6 +284,7 @@ class PlannerConfig:
         _check(all(s > 0.0 for s in self.airspeeds_mps), "planner.airspeeds_mps must be > 0")
         _check(all(h > 0.0 for h in self.altitudes_m), "planner.altitudes_m must be > 0")
         _check(self.roll_bandwidth_per_s > 0.0, "planner.roll_bandwidth_per_s must be > 0")
+        _check(0.0 < self.heading_rate_gain_mps2 <= 50.0, "planner.heading_rate_gain_mps2 must be in (0, 50]")
         _check(0.0 < self.max_roll_deg < 89.0, "planner.max_roll_deg must be in (0, 89)")
         for name in ("beta1", "beta2", "lambda_u", "lambda_d", "lambda_d_one_aircraft", "lambda_n"):
             _check(getattr(self, name) > 0.0, f"planner.{name} must be > 0")

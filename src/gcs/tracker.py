@@ -522,6 +522,7 @@ class TrackerCore:
             airspeeds_mps=pick(p.airspeeds_mps, [self.airspeed_for(s) for s in sysids]),
             altitudes_m=altitudes,
             roll_bandwidth_per_s=(p.roll_bandwidth_per_s,) * len(sysids),
+            gravity_mps2=p.heading_rate_gain_mps2,
             max_roll_rad=p.max_roll_rad,
             beta1=p.beta1,
             beta2=p.beta2,

@@ -29,6 +29,8 @@ from sitl_kit import SITL_PATHS, SPEEDUP, STEP_TIMEOUT_SCALE, requires_sitl
 
 from autopilot_sim.config import TargetConfig
 from autopilot_sim.sitl import MODE_GUIDED, MODE_LOITER, SitlAircraftConfig, SitlTeam, SitlTeamConfig
+from autopilot_sim.sitl.identify import fit_heading_rate
+from autopilot_sim.sitl.measured import SITL_HEADING_RATE_GAIN_MPS2
 from autopilot_sim.sitl.mqtt_cameras import MqttBroker
 from autopilot_sim.sitl.payload import Payload, PayloadConfig
 from experiments.sitl import SITL_ALTITUDES_M, gcs_overrides_for_sitl, sitl_team_defaults
@@ -313,6 +315,24 @@ async def test_tracks_the_moving_target_for_120_simulated_seconds(flight: Flight
     assert planned, "no planned tick"
     # no engaged tick without setpoints for the team
     assert all(set(r["commanded_sysids"]) == {1, 2} for r in planned), "a tick without setpoints"
+
+
+async def test_the_planners_heading_rate_gain_is_what_arduplane_flies(flight: Flight) -> None:
+    """alpha_g of eq. (2) as the SITL runs configure it (SITL_HEADING_RATE_GAIN_MPS2), against a fit
+    of the autopilot's own course rate and roll over the engaged flight so far."""
+    engaged = [r["t_s"] for r in flight.engaged_ticks(flight.handover_ref_s)]
+    assert len(engaged) >= 100
+    for s in (1, 2):
+        link, offset = flight.link(s), flight.daemon.clocks.offsets()[s]
+        pos = [p for p in link.positions if engaged[0] <= (p.time_boot_ms - offset) * 1e-3 <= engaged[-1]]
+        t = np.array([p.time_boot_ms for p in pos]) * 1e-3
+        att_t = np.array([a.time_boot_ms for a in link.attitudes]) * 1e-3
+        roll = np.interp(t, att_t, [a.roll_rad for a in link.attitudes])
+        fit = fit_heading_rate(t, [p.v_north_mps for p in pos], [p.v_east_mps for p in pos], roll)
+        what = f"aircraft {s}: alpha_g {fit.gain_mps2:.2f} m/s^2, coordination {fit.coordination:.3f}"
+        assert fit.gain_mps2 == pytest.approx(SITL_HEADING_RATE_GAIN_MPS2, rel=0.1), what
+        # ArduPlane SITL's airframe turns markedly below the coordinated-turn rate (docs/SITL.md)
+        assert 0.65 <= fit.coordination <= 0.85, what
 
 
 async def test_an_operators_mode_change_stops_the_commanding_of_that_aircraft(flight: Flight) -> None:

@@ -1,4 +1,5 @@
-"""Identify a SITL aircraft's roll response (the planner's alpha_phi, paper eq. 2) and its speeds.
+"""Identify a SITL aircraft's roll response (the planner's alpha_phi, paper eq. 2), its speeds and its
+heading rate per unit roll (the planner's alpha_g, eq. 2; :func:`fit_heading_rate`).
 
 The same routine as the emulator's (:func:`autopilot_sim.aircraft.fit_first_order`, a least-squares
 first-order lag), applied to the real autopilot: in GUIDED (15), roll-only SET_ATTITUDE_TARGET
@@ -17,7 +18,10 @@ import asyncio
 import contextlib
 import math
 import statistics
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from autopilot_sim.aircraft import RollIdentification, fit_first_order
 from autopilot_sim.errors import SitlError
@@ -25,7 +29,7 @@ from autopilot_sim.sitl.launcher import MODE_GUIDED, MODE_LOITER, SitlAircraft
 from autopilot_sim.sitl.link import SitlLink
 from mavlink_io import MavlinkMessage, dialect
 
-__all__ = ["SitlRollResponse", "identify_sitl_roll", "roll_setpoint"]
+__all__ = ["HeadingRateFit", "SitlRollResponse", "fit_heading_rate", "identify_sitl_roll", "roll_setpoint"]
 
 _ROLL_ONLY = 0b11000110
 
@@ -156,3 +160,64 @@ def link_attitudes_before(link: SitlLink, t_ms: int, window_ms: int) -> list[tup
     if not out:
         raise SitlError("no ATTITUDE before the roll step")
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class HeadingRateFit:
+    """How fast an aircraft turns at a given roll, fitted from flight.
+
+    Attributes:
+        gain_mps2: alpha_g of eq. (2), the least-squares fit of the course rate to (alpha_g / V) phi
+            (the planner's small-angle model) [m/s^2]; gravity for a coordinated turn at small roll.
+        coordination: the least-squares ratio of the course rate to the coordinated-turn rate
+            g tan(phi) / V (1 for a coordinated turn; less when the aircraft slips).
+        rms_residual_radps: RMS of course rate - (alpha_g / V) phi [rad/s].
+        samples: course-rate samples used.
+    """
+
+    gain_mps2: float
+    coordination: float
+    rms_residual_radps: float
+    samples: int
+
+
+def fit_heading_rate(
+    times_s: Sequence[float],
+    v_north_mps: Sequence[float],
+    v_east_mps: Sequence[float],
+    roll_rad: Sequence[float],
+    gravity_mps2: float = 9.81,
+    max_gap_s: float = 1.0,
+) -> HeadingRateFit:
+    """alpha_g of eq. (2) from flight in still air: the course rate between consecutive velocity
+    samples against the mean roll and speed over each interval (roll sampled at the velocity times).
+
+    MAVLink or NED conventions throughout: the course is atan2(v_east, v_north) and a positive roll
+    (right wing down) turns it clockwise, so both signs agree. Intervals longer than ``max_gap_s`` (a
+    telemetry gap) or at less than 3 m/s are skipped.
+
+    Raises:
+        ValueError: fewer than 10 usable intervals, or no roll to fit against.
+    """
+    t = np.asarray(times_s, dtype=float)
+    vn, ve, phi = (np.asarray(x, dtype=float) for x in (v_north_mps, v_east_mps, roll_rad))
+    if not t.shape == vn.shape == ve.shape == phi.shape:
+        raise ValueError("times, velocities and roll must have the same length")
+    course = np.arctan2(ve, vn)
+    speed = np.hypot(vn, ve)
+    dt = np.diff(t)
+    rate = np.angle(np.exp(1j * np.diff(course))) / np.where(dt > 0.0, dt, np.nan)
+    roll_mid = 0.5 * (phi[1:] + phi[:-1])
+    speed_mid = 0.5 * (speed[1:] + speed[:-1])
+    ok = (dt > 0.0) & (dt <= max_gap_s) & (speed_mid >= 3.0) & np.isfinite(rate)
+    if int(ok.sum()) < 10:
+        raise ValueError(f"only {int(ok.sum())} usable intervals to fit the heading rate")
+    rate, roll_mid, speed_mid = rate[ok], roll_mid[ok], speed_mid[ok]
+    small_angle = roll_mid / speed_mid
+    coordinated = gravity_mps2 * np.tan(roll_mid) / speed_mid
+    if float(small_angle @ small_angle) <= 0.0:
+        raise ValueError("no roll in the data: the heading rate cannot be fitted")
+    gain = float(rate @ small_angle / (small_angle @ small_angle))
+    coordination = float(rate @ coordinated / (coordinated @ coordinated))
+    rms = float(np.sqrt(np.mean((rate - gain * small_angle) ** 2)))
+    return HeadingRateFit(gain, coordination, rms, int(ok.sum()))

@@ -11,6 +11,7 @@ __all__ = [
     "SITL_AIRSPEED_CRUISE_MPS",
     "SITL_AIRSPEED_MIN_MPS",
     "SITL_GROUNDSPEED_MPS",
+    "SITL_HEADING_RATE_GAIN_MPS2",
     "SITL_ROLL_TIME_CONSTANT_S",
 ]
 
@@ -26,3 +27,8 @@ SITL_GROUNDSPEED_MPS = 15.0
 #: runs; 10 deg steps 0.35 / 0.38 s). The response is really second order: 0.2-0.26 s until 10 % of
 #: the step, 22 % overshoot at ~0.75 s, within 2 % after 1.5 s. alpha_phi = 1 / 0.32 = 3.1 /s.
 SITL_ROLL_TIME_CONSTANT_S = 0.32
+#: alpha_g of eq. (2) for ArduPlane SITL [m/s^2]: the least-squares fit of the course rate to
+#: (alpha_g / s) phi over the engaged flight (docs/SITL.md, "Heading rate"). SITL's aircraft turns at
+#: 0.76 of the coordinated-turn rate g tan(phi) / V; gravity (the paper's value) would plan turns about
+#: 15 % tighter than it flies.
+SITL_HEADING_RATE_GAIN_MPS2 = 8.5
