@@ -157,6 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--lockstep", action="store_true", help="hold each control tick for the GCS")
     g.add_argument("--lockstep-timeout", type=float, default=2.0, metavar="S", help="wall bound per tick")
     g.add_argument(
+        "--lockstep-acks",
+        action="store_true",
+        help="with --lockstep: hold every tick, warm-up included, until the GCS acknowledges it "
+        "(NAMED_VALUE_INT LOCKSTEP, docs/INTERFACES.md section 2): runs repeat at any host speed",
+    )
+    g.add_argument(
         "--rtf-unheld",
         dest="rtf_unheld",
         type=_rtf,
@@ -268,6 +274,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         real_time_factor=args.rtf,
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout,
+        lockstep_acks=args.lockstep_acks,
         unheld_real_time_factor=args.rtf_unheld,
         control_period_s=args.control_period,
         profile=Profile(args.profile),

@@ -41,6 +41,16 @@ Ts 1000 (the target reports no time: its input is stamped on the lockstep clock)
 ``lockstep_timeout_s`` of wall time passes. To make runs
 independent of host speed, every message received between ticks is queued and applied at the next
 tick instant (in arrival order), and setpoints older than the latest one taken are dropped.
+
+Acknowledged lockstep (``EmulatorConfig.lockstep_acks``): every tick after instant 0 is held until the
+GCS has acknowledged it on every aircraft's link (a NAMED_VALUE_INT named ``LOCKSTEP`` whose
+time_boot_ms is the tick's instant on that aircraft's clock, or later), and on the target's link once
+the GCS has acknowledged a tick there; whatever the modes. Every message is queued; at the tick, each
+link's messages up to its acknowledgement are applied in arrival order and the later ones wait for the
+next tick. What a message acts on is then fixed by the order the GCS sent it in, not by when it arrived,
+so the whole run, warm-up included, is a function of the seed at any host speed. Every aircraft then
+also streams SYSTEM_TIME at 1 Hz from instant 0, so that the GCS has GPS time for its boot-clock offsets
+before its first tick.
 """
 
 from __future__ import annotations
@@ -64,11 +74,14 @@ from autopilot_sim.errors import EmulatorStartError, InvalidConfigError
 from autopilot_sim.mavlink._ratelimit import RateLimitedLog
 from autopilot_sim.mavlink.geo import DEFAULT_ORIGIN, LocalGeodetic, Origin
 from autopilot_sim.mavlink.params import ParameterTable
+from autopilot_sim.mavlink.streams import StreamScheduler
 from autopilot_sim.mavlink.target import TargetEndpoint
 from autopilot_sim.mavlink.vehicle import (
+    DEFAULT_STREAM_INTERVALS_US,
     DEFAULT_UNIX_TIME_AT_START_US,
     ID_ATTITUDE,
     ID_GLOBAL_POSITION_INT,
+    ID_SYSTEM_TIME,
     AircraftEndpoint,
 )
 from autopilot_sim.messages import AircraftState, LoopTargets, TargetState
@@ -217,6 +230,8 @@ class EmulatorConfig:
         real_time_factor: simulated seconds per wall second; None = as fast as possible.
         lockstep: hold the clock at each control tick for the GCS (docs/INTERFACES.md section 2).
         lockstep_timeout_s: wall-clock bound of each hold [s].
+        lockstep_acks: in lockstep, hold every tick (warm-up included) until the GCS acknowledges it
+            (module docstring, "Acknowledged lockstep"); the unheld cap then never applies.
         unheld_real_time_factor: in lockstep, the cap on simulated seconds per wall second while the
             GCS does not hold the clock (:meth:`World.gcs_holds_clock`: some aircraft not yet in
             GUIDED/OFFBOARD, or an input-taking target without its first input; and from the tick at
@@ -262,6 +277,7 @@ class EmulatorConfig:
     real_time_factor: float | None = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 2.0
+    lockstep_acks: bool = False
     unheld_real_time_factor: float | None = None
     control_period_s: float = 1.0
     profile: Profile = Profile.ARDUPILOT
@@ -557,6 +573,10 @@ class World:
                 boot_offset_us=config.boot_offset_us(i),
                 unix_time_at_start_us=round(config.unix_time_at_start_s * 1e6),
             )
+            if config.lockstep and config.lockstep_acks:
+                # GPS time from instant 0 (ArduPlane's SRn_EXTRA3 default): the GCS's boot-clock
+                # offsets come from it, not from arrival times, which in lockstep say nothing
+                endpoint.streams = StreamScheduler({**DEFAULT_STREAM_INTERVALS_US, ID_SYSTEM_TIME: 1_000_000})
             self.slots.append(
                 _AircraftSlot(
                     i, ac, modes, endpoint, GimbalCamera(cam_cfg, i), Wind(wind_cfg, stream=i), navigation
@@ -940,7 +960,11 @@ class Emulator:
                 return
             for msg in link.codec.parse(dgram.data, dgram.source):
                 link.note_peer(msg.get_srcSystem(), dgram.source)
-                if self.config.lockstep and not self._holding:
+                if self.config.lockstep_acks and self.config.lockstep:
+                    self._pending.append((index, msg))
+                    if _is_lockstep_ack(msg):
+                        self._wake.set()
+                elif self.config.lockstep and not self._holding:
                     self._pending.append((index, msg))
                 else:
                     self._deliver(index, msg)
@@ -977,7 +1001,9 @@ class Emulator:
         self.wall_start = wall0
         sim0_us = world.time_us
         self._send(world.initial_output())
-        if cfg.lockstep and world.is_tick():
+        # acknowledged lockstep does not hold the first instant: what the GCS sends in answer to it
+        # comes before its acknowledgement of the next tick, and acts there
+        if cfg.lockstep and not cfg.lockstep_acks and world.is_tick():
             await self._hold_at_tick()
         while not self._stop.is_set():
             if end_us is not None and world.time_us >= end_us:
@@ -1010,7 +1036,7 @@ class Emulator:
     def _pace_now(self) -> float | None:
         """The real-time factor that applies now (EmulatorConfig.unheld_real_time_factor)."""
         cfg = self.config
-        if cfg.lockstep and cfg.unheld_real_time_factor is not None and (
+        if cfg.lockstep and not cfg.lockstep_acks and cfg.unheld_real_time_factor is not None and (
             self._switching or not self.world.gcs_holds_clock()
         ):
             return cfg.unheld_real_time_factor
@@ -1018,6 +1044,9 @@ class Emulator:
 
     async def _hold_at_tick(self) -> None:
         """Lockstep: apply queued input, then hold until the tick is answered or the timeout passes."""
+        if self.config.lockstep_acks:
+            await self._hold_for_acks()
+            return
         world = self.world
         self._holding = True
         try:
@@ -1043,6 +1072,64 @@ class Emulator:
                         await self._wake.wait()
         finally:
             self._holding = False
+
+    async def _hold_for_acks(self) -> None:
+        """Acknowledged lockstep: hold until every aircraft's link (and the target's, once it has had an
+        acknowledgement) has one for this tick, then apply each link's messages up to it."""
+        world = self.world
+        n = self.config.n_aircraft
+        need = [s.endpoint.boot_time_ms(world.time_us) for s in world.slots]
+        need.append(world.lockstep_time_us // 1000)  # the target: the lockstep clock
+        deadline = time.monotonic() + self.config.lockstep_timeout_s
+        while True:
+            links = set(range(n)) | ({n} if self._target_acked else set())
+            done = {i for i, m in self._pending if _is_lockstep_ack(m) and int(m.time_boot_ms) >= need[i]}
+            if links <= done or self._stop.is_set():
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                self.lockstep_timeouts += 1
+                world.record_event(f"lockstep timeout at tick {world.tick_index}")
+                done = set(range(n + 1))  # apply everything that came
+                break
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(remaining):
+                    await self._wake.wait()
+        # each link's messages up to its acknowledgement act now; the rest wait for the next tick
+        later: deque[tuple[int, MavlinkMessage]] = deque(maxlen=self._pending.maxlen)
+        acked: set[int] = set()
+        for i, m in self._pending:
+            if i not in done or i in acked:
+                later.append((i, m))
+            elif _is_lockstep_ack(m):
+                if i == n:
+                    self._target_acked = True
+                if int(m.time_boot_ms) >= need[i]:
+                    acked.add(i)
+            else:
+                self._deliver(i, m)
+        if n not in done:  # a target not yet acknowledging takes what came before the tick
+            kept = deque((i, m) for i, m in later if i != n)
+            for i, m in later:
+                if i == n:
+                    if _is_lockstep_ack(m):
+                        self._target_acked = True
+                    else:
+                        self._deliver(i, m)
+            later = kept
+        self._pending = later
+
+    _target_acked = False
+
+
+def _is_lockstep_ack(msg: MavlinkMessage) -> bool:
+    """A GCS's acknowledgement of a lockstep tick (docs/INTERFACES.md section 2)."""
+    return bool(msg.get_type() == "NAMED_VALUE_INT" and msg.name == LOCKSTEP_ACK_NAME)
+
+
+#: NAMED_VALUE_INT name of a GCS's tick acknowledgement (acknowledged lockstep).
+LOCKSTEP_ACK_NAME = "LOCKSTEP"
 
 
 async def run_emulator(

@@ -89,13 +89,7 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--no-lockstep", action="store_true", help="run the emulator in real time instead")
     p.add_argument("--rtf", type=_rtf, default=RunOptions().real_time_factor, metavar="X|max",
                    help="cap on simulated seconds per wall second; lockstep also waits for the daemon "
-                        "(default: max; with lockstep the phase before the daemon holds the clock is "
-                        "capped by --rtf-unheld)")
-    p.add_argument("--rtf-unheld", type=_positive, default=RunOptions().unheld_real_time_factor, metavar="X",
-                   help="with lockstep, the cap until the daemon holds the clock (its warm-up and mode "
-                        "switch, which nothing waits for): results repeat if the daemon answers each of "
-                        "those ticks within 1/X s of wall time; lower it on a loaded host (default: "
-                        "%(default)s)")
+                        "at every tick, warm-up included (default: max, as fast as the daemon answers)")
     p.add_argument("--lambda-d", type=_positive, default=None, metavar="W",
                    help="min-max target-acceleration weight lambda_d of eq. (10) (default: the daemon's, "
                         f"{PlannerConfig().lambda_d:g}; the paper's Table 1 uses 10)")
@@ -170,7 +164,6 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         autopilot=args.autopilot, sitl_binary=args.sitl_binary, sitl_speedup=args.sitl_speedup,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
-        unheld_real_time_factor=args.rtf_unheld,
     )
 
 

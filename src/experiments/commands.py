@@ -113,18 +113,19 @@ def emulator_argv(
         "--log-level", "WARNING",
     ]
     if options.lockstep:
-        argv.append("--lockstep")
-        argv.extend(_unheld_rtf_args(options))
+        argv.extend(["--lockstep", "--lockstep-acks"])
     argv.extend(options.emulator_extra_args)
     return argv
 
 
-def _unheld_rtf_args(options: RunOptions) -> list[str]:
-    """``--rtf-unheld`` when it caps below ``--rtf`` (a slower overall cap applies to both phases)."""
-    unheld, rtf = options.unheld_real_time_factor, options.real_time_factor
-    if unheld is None or (rtf is not None and rtf <= unheld):
-        return []
-    return ["--rtf-unheld", f"{unheld:g}"]
+#: In lockstep the daemon acknowledges each tick, so the emulator holds the warm-up for it too; and
+#: its wall-clock bounds, there for lost datagrams and silent aircraft, which loopback lockstep does not
+#: have, are set wide: on a loaded host a bound that expires (a tick planned before a detection that
+#: was on its way, a command retried, an aircraft declared lost) would make results depend on the host.
+#: None of them costs time: each wait ends when what it waits for arrives.
+_LOCKSTEP_LINK = {"lockstep_acks": True, "command_timeout_s": 5.0, "mode_confirm_timeout_s": 10.0,
+                  "link_timeout_s": 10.0}
+_LOCKSTEP_ENGAGEMENT = {"tick_wait_s": 1.0, "detection_wait_s": 0.5}
 
 
 def daemon_config(
@@ -150,11 +151,13 @@ def daemon_config(
         planner["first_order_policy"] = options.first_order_policy
     if options.restart_rule is not None:
         planner["restart_rule"] = options.restart_rule
+    lockstep = options.lockstep and options.autopilot == "emulator"
     return {
-        "link": {"listen": [f"127.0.0.1:{gcs_port}"]},
+        "link": {"listen": [f"127.0.0.1:{gcs_port}"], **(_LOCKSTEP_LINK if lockstep else {})},
         "engagement": {
             "sysids": list(range(1, options.n_aircraft + 1)),
             "evasive_target": case.scenario == "evasive",
+            **(_LOCKSTEP_ENGAGEMENT if lockstep else {}),
         },
         "planner": planner,
         # The paper never gives up: a step that does not converge reuses the previous plan's next

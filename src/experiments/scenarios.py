@@ -109,13 +109,11 @@ class RunOptions:
         target_log: the recorded drive to replay in the "log" scenario (None: the emulator's shipped
             casual_drive.csv).
         target_speed_mps: speed of the constant-velocity target [m/s] (paper: 7.5, East).
-        lockstep: run the emulator in lockstep with the daemon.
+        lockstep: run the emulator in lockstep with the daemon, acknowledged (the emulator's
+            ``--lockstep-acks``, the daemon's ``[link] lockstep_acks``): every tick, warm-up included,
+            waits until the daemon has sent what it decided at that tick, so a run is a function of its
+            seed whatever the host's speed or load.
         real_time_factor: cap on simulated seconds per wall second (None: as fast as lockstep allows).
-        unheld_real_time_factor: with lockstep, the cap that applies until the daemon holds the clock
-            (all aircraft in GUIDED; the emulator's ``--rtf-unheld``): nothing waits for the daemon's
-            mode switch before that, so this phase is paced for it to land on the same tick at any
-            host speed, and only the held phase runs as fast as the daemon answers (None: no
-            separate cap; ``real_time_factor`` throughout).
         wait_planner_ready_s: start the emulator only once the daemon says its planner is built,
             waiting at most this long [s] (0: do not wait).
         n_aircraft: aircraft in the emulation (the paper's tables need 2).
@@ -145,7 +143,6 @@ class RunOptions:
     target_speed_mps: float = 7.5
     lockstep: bool = True
     real_time_factor: float | None = None
-    unheld_real_time_factor: float | None = 5.0
     wait_planner_ready_s: float = 240.0
     n_aircraft: int = 2
     altitudes_m: tuple[float, ...] = (40.0, 45.0)

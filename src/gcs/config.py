@@ -85,6 +85,10 @@ class LinkConfig:
             their signature. Empty: routes are learnt (docs/SAFETY.md).
         receive_buffer_bytes: SO_RCVBUF asked for each UDP socket (the kernel may cap it at
             net.core.rmem_max; the granted size is in the statistics); 0 keeps the system default.
+        lockstep_acks: acknowledge each tick to every aircraft (and to an evasive target once driven)
+            with a NAMED_VALUE_INT ``LOCKSTEP`` after the tick's setpoints, so that an emulator in
+            acknowledged lockstep holds every tick for us, warm-up included (docs/INTERFACES.md
+            section 2). Off for real aircraft.
     """
 
     listen: tuple[str, ...] = ("127.0.0.1:14550",)
@@ -104,6 +108,7 @@ class LinkConfig:
     signing_required: bool = False
     pinned_addresses: tuple[str, ...] = ()
     receive_buffer_bytes: int = 4 * 1024 * 1024
+    lockstep_acks: bool = False
 
     def __post_init__(self) -> None:
         _check(bool(self.listen or self.connect), "link: need at least one listen or connect address")

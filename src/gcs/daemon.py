@@ -38,7 +38,13 @@ from gcs.payloads import tick_payloads
 from gcs.planning import PlannerFactory, PlannerSpec, PlannerWorker, make_planner
 from gcs.recorder import RunLog, TlogWriter, jsonable
 from gcs.safety import may_command, safe_roll_command
-from gcs.setpoints import SetpointStreamer, attitude_setpoint, guided_reposition, target_acceleration_setpoint
+from gcs.setpoints import (
+    SetpointStreamer,
+    attitude_setpoint,
+    guided_reposition,
+    lockstep_ack,
+    target_acceleration_setpoint,
+)
 from gcs.telemetry_rates import TelemetryRateMonitor, Verdict
 from gcs.tracker import Event, TickActions, TickClock, TrackerCore, telemetry_time_ms
 from gcs.vehicle import CAMERA_COMPONENT, REBOOT_JUMP_MS, VehicleState, reduce
@@ -139,6 +145,7 @@ class Daemon:
         )
         self._detection_arrived = asyncio.Event()
         self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
+        self._home_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
         self._connected: dict[int, bool] = dict.fromkeys(self.sysids, False)
         self._tick_wall: dict[int, float] = {}
         self._latency_pending: dict[int, float] = {}
@@ -510,6 +517,7 @@ class Daemon:
                 self.streamer.stop(sysid)
                 self._event(ev)
         elif kind == "HOME_POSITION" and vs.home is not None:
+            self._home_seen[sysid].set()
             ev = self.core.learn_origin(self.vehicles)
             if ev is not None:
                 self._event(ev)
@@ -563,7 +571,9 @@ class Daemon:
 
     def _update_clock(self, now: float) -> None:
         """Tick detection (see TickClock); arms a wall-clock timer when some aircraft lag."""
-        if self.core.frame is None:
+        if self.core.frame is None:  # no ticks yet: acknowledge the telemetry's instants (once the
+            if self.config.link.lockstep_acks:  # tasks it woke have sent, hence call_soon)
+                asyncio.get_running_loop().call_soon(self._acknowledge, None, -1)
             return
         timeout = self.config.link.link_timeout_s
         live = [v for v in self.vehicles.values() if v.connected(now, timeout)]
@@ -626,7 +636,9 @@ class Daemon:
                 break
             await self._request(sysid, dialect.MAV_CMD_REQUEST_MESSAGE,
                                 (dialect.MAVLINK_MSG_ID_HOME_POSITION,), "HOME_POSITION")
-            await asyncio.sleep(0.5)
+            with contextlib.suppress(TimeoutError):  # it follows the ACK: go on as soon as it is here
+                async with asyncio.timeout(0.5):
+                    await self._home_seen[sysid].wait()
         await self._request(sysid, dialect.MAV_CMD_SET_MESSAGE_INTERVAL,
                             (dialect.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6), "SYSTEM_TIME stream", logging.INFO)
         # the airspeed the planner uses (gcs.airspeed), needed only at the first plan, so asked last
@@ -813,6 +825,20 @@ class Daemon:
         record["latency_s"] = latency
         record["clock_offsets_ms"] = {str(s): c for s, c in self.clocks.offsets().items()}
         self._write_tick(record)
+        # after the tick's setpoints: the commands its tasks send act at the next tick
+        self._acknowledge(t_ms, round(t_ms / self.clock.period_ms))
+
+    def _acknowledge(self, t_ms: int | None, k: int) -> None:
+        """[link] lockstep_acks: tick k (reference instant ``t_ms``; None: each aircraft's latest
+        telemetry) is consumed, on each aircraft's clock and on a driven evasive target's."""
+        if not self.config.link.lockstep_acks or self.link is None or self._stop.is_set():
+            return
+        for s in self.sysids:
+            stamp = self.vehicles[s].time_boot_ms if t_ms is None else self.clocks.to_vehicle(s, t_ms)
+            if stamp is not None:
+                self.link.send(lockstep_ack(stamp, k), s)
+        if t_ms is not None and self._evasive_started:
+            self.link.send(lockstep_ack(t_ms, k), self.config.engagement.target_sysid)
 
     def _stream_setpoint(self, sysid: int, roll_mav_rad: float, t_ms: int) -> bool:
         """Send a roll setpoint for the reference instant ``t_ms``, stamped on the aircraft's own clock,

@@ -28,6 +28,7 @@ __all__ = [
     "SetpointStreamer",
     "attitude_setpoint",
     "guided_reposition",
+    "lockstep_ack",
     "profile_named",
     "target_acceleration_setpoint",
 ]
@@ -164,6 +165,17 @@ def target_acceleration_setpoint(
         0.0,
         0.0,
     )
+
+
+#: NAMED_VALUE_INT name of a tick acknowledgement (docs/INTERFACES.md section 2).
+LOCKSTEP_ACK_NAME = b"LOCKSTEP"
+
+
+def lockstep_ack(time_boot_ms: int, tick: int) -> MavlinkMessage:
+    """A tick acknowledgement for an emulator in acknowledged lockstep (``[link] lockstep_acks``):
+    what the daemon sends for tick ``tick`` (the instant ``time_boot_ms`` on the receiver's clock) has
+    been sent before it."""
+    return dialect.MAVLink_named_value_int_message(time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ACK_NAME, tick)
 
 
 class SetpointStreamer:
