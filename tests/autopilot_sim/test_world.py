@@ -271,6 +271,63 @@ async def test_lockstep_holds_the_clock_for_guided_aircraft_until_timeout() -> N
     assert emu.world.slots[0].endpoint.last_setpoint_time_boot_ms == k * 1000
 
 
+def _lockstep_ack(time_boot_ms: int) -> mav.MAVLink_message:
+    return mav.MAVLink_named_value_int_message(time_boot_ms, b"LOCKSTEP", time_boot_ms // 1000)
+
+
+def _guided(sysid: int) -> mav.MAVLink_message:
+    return mav.MAVLink_command_long_message(
+        sysid, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15, 0, 0, 0, 0, 0
+    )
+
+
+async def test_acknowledged_lockstep_holds_the_warm_up_and_applies_each_link_up_to_its_ack() -> None:
+    peer = MavPeer()
+    port = await peer.open()
+    cfg = ephemeral(
+        EmulatorConfig(
+            airframe="kinematic", lockstep=True, lockstep_acks=True, lockstep_timeout_s=60.0,
+            real_time_factor=None,
+        ),
+        port,
+    )
+
+    async def held_at(t_us: int) -> None:
+        """The world reaches ``t_us`` (within a generous bound) and does not leave it."""
+        for _ in range(1500):
+            if emu.world.time_us == t_us:
+                await asyncio.sleep(0.1)  # and stays there
+                assert emu.world.time_us == t_us
+                return
+            await asyncio.sleep(0.02)
+        raise AssertionError(f"not held at {t_us} us (at {emu.world.time_us})")
+
+    try:
+        async with Emulator(cfg) as emu:
+            # instant 0 is not held; tick 1 is, with both aircraft loitering: nobody acknowledged it
+            await held_at(1_000_000)
+            assert [s.modes.mode_name for s in emu.world.slots] == ["LOITER", "LOITER"]
+            # GPS time from instant 0, so that a GCS has its clock offsets before its first tick
+            assert {m.time_boot_ms for m in peer.messages("SYSTEM_TIME", sysid=1)} >= {0, 1000}
+            a1, a2 = peer.addresses[1], peer.addresses[2]
+            peer.send(_guided(1), a1)
+            peer.send(_lockstep_ack(1000), a1)
+            peer.send(_lockstep_ack(999), a2)  # short of aircraft 2's instant: the tick stays held
+            await held_at(1_000_000)
+            assert emu.world.slots[0].modes.mode_name == "LOITER"  # queued while held
+            peer.send(_lockstep_ack(1000), a2)
+            peer.send(_guided(2), a2)  # after aircraft 2's acknowledgement: acts at the next tick
+            await held_at(2_000_000)
+            assert [s.modes.mode_name for s in emu.world.slots] == ["GUIDED", "LOITER"]
+            peer.send(_lockstep_ack(2000), a1)
+            peer.send(_lockstep_ack(2000), a2)
+            await held_at(3_000_000)
+            assert [s.modes.mode_name for s in emu.world.slots] == ["GUIDED", "GUIDED"]
+    finally:
+        peer.close()
+    assert emu.lockstep_timeouts == 0
+
+
 async def test_free_run_keeps_the_requested_real_time_factor() -> None:
     cfg = ephemeral(EmulatorConfig(airframe="kinematic", real_time_factor=4.0), None)
     async with Emulator(cfg) as emu:
