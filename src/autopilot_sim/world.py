@@ -970,6 +970,8 @@ class Emulator:
                     self._deliver(index, msg)
 
     _holding = False
+    #: acknowledged lockstep: the target's link has had an acknowledgement (it holds ticks from then on)
+    _target_acked = False
     #: aircraft (slot indices) that entered GUIDED/OFFBOARD at the latest tick (see _hold_at_tick)
     _switching: frozenset[int] = frozenset()
 
@@ -1096,31 +1098,20 @@ class Emulator:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(remaining):
                     await self._wake.wait()
-        # each link's messages up to its acknowledgement act now; the rest wait for the next tick
+        # each link's messages up to its acknowledgement act now, the later ones at the next tick; a
+        # target that does not acknowledge (yet) takes all that came, as in plain lockstep
         later: deque[tuple[int, MavlinkMessage]] = deque(maxlen=self._pending.maxlen)
         acked: set[int] = set()
         for i, m in self._pending:
-            if i not in done or i in acked:
+            if i in acked or (i not in done and i != n):
                 later.append((i, m))
             elif _is_lockstep_ack(m):
-                if i == n:
-                    self._target_acked = True
-                if int(m.time_boot_ms) >= need[i]:
+                self._target_acked = self._target_acked or i == n
+                if i in done and int(m.time_boot_ms) >= need[i]:
                     acked.add(i)
             else:
                 self._deliver(i, m)
-        if n not in done:  # a target not yet acknowledging takes what came before the tick
-            kept = deque((i, m) for i, m in later if i != n)
-            for i, m in later:
-                if i == n:
-                    if _is_lockstep_ack(m):
-                        self._target_acked = True
-                    else:
-                        self._deliver(i, m)
-            later = kept
         self._pending = later
-
-    _target_acked = False
 
 
 def _is_lockstep_ack(msg: MavlinkMessage) -> bool:
