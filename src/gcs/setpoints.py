@@ -172,9 +172,9 @@ LOCKSTEP_ACK_NAME = b"LOCKSTEP"
 
 
 def lockstep_ack(time_boot_ms: int, tick: int) -> MavlinkMessage:
-    """A tick acknowledgement for an emulator in acknowledged lockstep (``[link] lockstep_acks``):
-    what the daemon sends for tick ``tick`` (the instant ``time_boot_ms`` on the receiver's clock) has
-    been sent before it."""
+    """A tick acknowledgement for an emulator in acknowledged lockstep (``[link] lockstep_acks``): tick
+    ``tick`` (the instant ``time_boot_ms`` on the receiver's clock) is handled and its setpoints were
+    sent before this; the commands it decided follow, and so act at the next tick."""
     return dialect.MAVLink_named_value_int_message(time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ACK_NAME, tick)
 
 
