@@ -834,7 +834,9 @@ class Daemon:
         if not self.config.link.lockstep_acks or self.link is None or self._stop.is_set():
             return
         for s in self.sysids:
-            stamp = self.vehicles[s].time_boot_ms if t_ms is None else self.clocks.to_vehicle(s, t_ms)
+            stamp = None if t_ms is None else self.clocks.to_vehicle(s, t_ms)
+            if stamp is None:  # no tick, or no clock offset yet: what it has reported so far is consumed
+                stamp = self.vehicles[s].time_boot_ms
             if stamp is not None:
                 self.link.send(lockstep_ack(stamp, k), s)
         if t_ms is not None and self._evasive_started:
