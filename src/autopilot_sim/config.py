@@ -111,6 +111,8 @@ class EmulatorConfig:
         real_time_factor: simulated seconds per wall second; None = as fast as possible.
         lockstep: hold the clock at each control tick for the GCS (docs/INTERFACES.md section 2).
         lockstep_timeout_s: wall-clock bound of each hold [s].
+        lockstep_acks: in lockstep, hold every tick (warm-up included) until the GCS acknowledges it
+            (:mod:`autopilot_sim.world`, "Acknowledged lockstep"); the unheld cap then never applies.
         unheld_real_time_factor: in lockstep, the cap on simulated seconds per wall second while the GCS
             does not hold the clock (:meth:`autopilot_sim.world.World.gcs_holds_clock`: some aircraft
             not yet in GUIDED/OFFBOARD, or an input-taking target without its first input; and from the
@@ -155,6 +157,7 @@ class EmulatorConfig:
     real_time_factor: float | None = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 2.0
+    lockstep_acks: bool = False
     unheld_real_time_factor: float | None = None
     control_period_s: float = 1.0
     profile: Profile = Profile.ARDUPILOT

@@ -171,12 +171,18 @@ class Emulator:
                 return
             for msg in link.codec.parse(dgram.data, dgram.source):
                 link.note_peer(msg.get_srcSystem(), dgram.source)
-                if self.config.lockstep and not self._holding:
+                if self.config.lockstep_acks and self.config.lockstep:
+                    self._pending.append((index, msg))
+                    if _is_lockstep_ack(msg):
+                        self._wake.set()
+                elif self.config.lockstep and not self._holding:
                     self._pending.append((index, msg))
                 else:
                     self._deliver(index, msg)
 
     _holding = False
+    #: acknowledged lockstep: the target's link has had an acknowledgement (it holds ticks from then on)
+    _target_acked = False
     #: aircraft (slot indices) that entered GUIDED/OFFBOARD at the latest tick (see _hold_at_tick)
     _switching: frozenset[int] = frozenset()
 
@@ -208,7 +214,9 @@ class Emulator:
         self.wall_start = wall0
         sim0_us = world.time_us
         self._send(world.initial_output())
-        if cfg.lockstep and world.is_tick():
+        # acknowledged lockstep does not hold the first instant: what the GCS sends in answer to it
+        # comes before its acknowledgement of the next tick, and acts there
+        if cfg.lockstep and not cfg.lockstep_acks and world.is_tick():
             await self._hold_at_tick()
         while not self._stop.is_set():
             if end_us is not None and world.time_us >= end_us:
@@ -241,7 +249,7 @@ class Emulator:
     def _pace_now(self) -> float | None:
         """The real-time factor that applies now (EmulatorConfig.unheld_real_time_factor)."""
         cfg = self.config
-        if cfg.lockstep and cfg.unheld_real_time_factor is not None and (
+        if cfg.lockstep and not cfg.lockstep_acks and cfg.unheld_real_time_factor is not None and (
             self._switching or not self.world.gcs_holds_clock()
         ):
             return cfg.unheld_real_time_factor
@@ -249,6 +257,9 @@ class Emulator:
 
     async def _hold_at_tick(self) -> None:
         """Lockstep: apply queued input, then hold until the tick is answered or the timeout passes."""
+        if self.config.lockstep_acks:
+            await self._hold_for_acks()
+            return
         world = self.world
         self._holding = True
         try:
@@ -274,6 +285,53 @@ class Emulator:
                         await self._wake.wait()
         finally:
             self._holding = False
+
+    async def _hold_for_acks(self) -> None:
+        """Acknowledged lockstep: hold until every aircraft's link (and the target's, once it has had an
+        acknowledgement) has one for this tick, then apply each link's messages up to it."""
+        world = self.world
+        n = self.config.n_aircraft
+        need = [s.endpoint.boot_time_ms(world.time_us) for s in world.slots]
+        need.append(world.lockstep_time_us // 1000)  # the target: the lockstep clock
+        deadline = time.monotonic() + self.config.lockstep_timeout_s
+        while True:
+            links = set(range(n)) | ({n} if self._target_acked else set())
+            done = {i for i, m in self._pending if _is_lockstep_ack(m) and int(m.time_boot_ms) >= need[i]}
+            if links <= done or self._stop.is_set():
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                self.lockstep_timeouts += 1
+                world.record_event(f"lockstep timeout at tick {world.tick_index}")
+                done = set(range(n + 1))  # apply everything that came
+                break
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(remaining):
+                    await self._wake.wait()
+        # each link's messages up to its acknowledgement act now, the later ones at the next tick; a
+        # target that does not acknowledge (yet) takes all that came, as in plain lockstep
+        later: deque[tuple[int, MavlinkMessage]] = deque(maxlen=self._pending.maxlen)
+        acked: set[int] = set()
+        for i, m in self._pending:
+            if i in acked or (i not in done and i != n):
+                later.append((i, m))
+            elif _is_lockstep_ack(m):
+                self._target_acked = self._target_acked or i == n
+                if i in done and int(m.time_boot_ms) >= need[i]:
+                    acked.add(i)
+            else:
+                self._deliver(i, m)
+        self._pending = later
+
+
+def _is_lockstep_ack(msg: MavlinkMessage) -> bool:
+    """A GCS's acknowledgement of a lockstep tick (docs/INTERFACES.md section 2)."""
+    return bool(msg.get_type() == "NAMED_VALUE_INT" and msg.name == LOCKSTEP_ACK_NAME)
+
+
+#: NAMED_VALUE_INT name of a GCS's tick acknowledgement (acknowledged lockstep).
+LOCKSTEP_ACK_NAME = "LOCKSTEP"
 
 
 async def run_emulator(

@@ -40,6 +40,16 @@ Ts 1000 (the target reports no time: its input is stamped on the lockstep clock)
 ``lockstep_timeout_s`` of wall time passes. To make runs
 independent of host speed, every message received between ticks is queued and applied at the next
 tick instant (in arrival order), and setpoints older than the latest one taken are dropped.
+
+Acknowledged lockstep (``EmulatorConfig.lockstep_acks``): every tick after instant 0 is held until the
+GCS has acknowledged it on every aircraft's link (a NAMED_VALUE_INT named ``LOCKSTEP`` whose
+time_boot_ms is the tick's instant on that aircraft's clock, or later), and on the target's link once
+the GCS has acknowledged a tick there; whatever the modes. Every message is queued; at the tick, each
+link's messages up to its acknowledgement are applied in arrival order and the later ones wait for the
+next tick. What a message acts on is then fixed by the order the GCS sent it in, not by when it arrived,
+so the whole run, warm-up included, is a function of the seed at any host speed. Every aircraft then
+also streams SYSTEM_TIME at 1 Hz from instant 0, so that the GCS has GPS time for its boot-clock offsets
+before its first tick (:class:`autopilot_sim.emulator.Emulator` holds the ticks).
 """
 
 from __future__ import annotations
@@ -57,10 +67,13 @@ from autopilot_sim.config import EmulatorConfig, NetworkConfig, TargetConfig, wi
 from autopilot_sim.errors import EmulatorStartError
 from autopilot_sim.mavlink.geo import LocalGeodetic
 from autopilot_sim.mavlink.params import ParameterTable
+from autopilot_sim.mavlink.streams import StreamScheduler
 from autopilot_sim.mavlink.target import TargetEndpoint
 from autopilot_sim.mavlink.vehicle import (
+    DEFAULT_STREAM_INTERVALS_US,
     ID_ATTITUDE,
     ID_GLOBAL_POSITION_INT,
+    ID_SYSTEM_TIME,
     AircraftEndpoint,
 )
 from autopilot_sim.messages import AircraftState, LoopTargets, TargetState
@@ -214,6 +227,10 @@ class World:
                 boot_offset_us=config.boot_offset_us(i),
                 unix_time_at_start_us=round(config.unix_time_at_start_s * 1e6),
             )
+            if config.lockstep and config.lockstep_acks:
+                # GPS time from instant 0 (ArduPlane's SRn_EXTRA3 default): the GCS's boot-clock
+                # offsets come from it, not from arrival times, which in lockstep say nothing
+                endpoint.streams = StreamScheduler({**DEFAULT_STREAM_INTERVALS_US, ID_SYSTEM_TIME: 1_000_000})
             self.slots.append(
                 _AircraftSlot(
                     i, ac, modes, endpoint, GimbalCamera(cam_cfg, i), Wind(wind_cfg, stream=i), navigation

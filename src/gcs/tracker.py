@@ -627,6 +627,11 @@ class TrackerCore:
             specs.append(PlannerSpec(self.config.planner.kind, self._params_for(team, heights), self.options))
         return specs
 
+    @property
+    def evasive_target_driven(self) -> bool:
+        """An evasive target has been sent a worst-case acceleration d* (it now follows the daemon)."""
+        return self._evasive_accel_ned is not None
+
     def prepare_tick(
         self,
         k: int,
