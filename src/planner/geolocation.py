@@ -28,13 +28,10 @@ closed form of Barber et al. 2006: variance ``sigma_theta^2 rho^4 / h^2`` along 
 ``sigma_theta^2 rho^2`` across it, with ``rho^2 = r^2 + h^2``.
 
 Accuracy: the first-order model is what the paper uses and what the planner and the simulation use.
-Against a Monte Carlo of the exact geometry with Table 1's noise it is within about 5 % out to
-r = 60 m and 10-12 % at r = 100 m (h = 40-45 m), but it underestimates the along-range variance by
-about 15-20 % at r = 120 m and 25-35 % at r = 150 m (h = 40 m), because the ground range
-h cot(elevation) is strongly convex in the elevation error when the line of sight is shallow
-(the notes' "within a few percent up to 120 m" was not reproduced). Where that matters, use
-``geolocation_covariance_quadrature``: Gauss-Hermite quadrature of the exact geometry, within
-about 5 % of the Monte Carlo out to 150 m, at ~600 evaluations of the geometry per call.
+It underestimates the along-range variance where the line of sight is shallow (long range at low
+altitude), because the ground range h cot(elevation) is strongly convex in the elevation error there;
+``geolocation_covariance_quadrature`` (Gauss-Hermite quadrature of the exact geometry) does not. Both
+against a Monte Carlo: docs/SOLVER.md, "Geolocation covariance accuracy" (tests/planner/test_geolocation.py).
 """
 
 from __future__ import annotations
