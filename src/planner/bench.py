@@ -9,7 +9,7 @@ machine at hand (single-threaded BLAS); print them beside Table 2 of the paper (
 Usage: ``planner-bench [--formulation daemon|paper] [--cases cv-0,evasive-3,...] [--steps 330]
 [--seeds N|a,b,..] [--json PATH] [--lambda-d X] [--lambda-d-future X] [--compare-lambda-d X]
 [--mhe-residual-weights paper|noise] [--first-order-policy fallback|apply] [--restart-rule daemon|paper]
-[--aircraft N] [--baked]``.
+[--inner-maxima single|multi] [--aircraft N] [--baked]``.
 
 ``--formulation daemon`` (default) measures what the daemon flies: lambda_d = 55 (80 for one
 aircraft), noise-weighted MHE residuals and the daemon's solver options (verified local min-max only,
@@ -61,6 +61,7 @@ from planner.params import (
     DAEMON_LAMBDA_D_ONE_AIRCRAFT,
     DAEMON_MHE_RESIDUAL_WEIGHTS,
     FIRST_ORDER_POLICIES,
+    INNER_MAXIMA,
     MHE_RESIDUAL_WEIGHTS,
     RESTART_RULES,
     SolverOptions,
@@ -134,6 +135,7 @@ def run_steps(name: str, steps: int, params: TrackingParams, options: SolverOpti
             rec["first"].append(bool(res.first_attempt_converged))
             rec["converged"].append(res.status is PlanStatus.CONVERGED)
             rec["first_order"].append(bool(res.first_order_stationary))
+            rec["certified"].append(bool(res.certified))
             x = sim.truth_state
             if res.state_estimate is not None:
                 err = res.state_estimate[4 * n: 4 * n + 2] - x[4 * n: 4 * n + 2]
@@ -146,7 +148,7 @@ def run_steps(name: str, steps: int, params: TrackingParams, options: SolverOpti
 
 
 _RECORD_KEYS = ("time_ms", "cpu_ms", "iterations", "attempts", "first", "converged", "first_order", "status",
-                "est_err_m", "noise_m", "wind_err_mps")
+                "est_err_m", "noise_m", "wind_err_mps", "certified")
 
 
 def _mean(xs: list[Any], empty: float = float("nan")) -> float:
@@ -158,6 +160,8 @@ def summarize(name: str, records: list[dict[str, list[Any]]], time_budget_s: flo
     seed, from :func:`run_steps`), plus the per-seed converged percentages and their spread."""
     # records without "first_order" (older callers): a converged step is first-order stationary
     records = [r if "first_order" in r else {**r, "first_order": list(r["converged"])} for r in records]
+    # records without "certified" (older callers, the single-saddle mode): none is
+    records = [r if "certified" in r else {**r, "certified": [False] * len(r["converged"])} for r in records]
     pooled: dict[str, list[Any]] = {k: [x for r in records for x in r[k]] for k in _RECORD_KEYS}
     times, iters, cpu = pooled["time_ms"], pooled["iterations"], pooled["cpu_ms"]
     conv_iters = [i for i, c in zip(iters, pooled["converged"], strict=True) if c]
@@ -189,6 +193,9 @@ def summarize(name: str, records: list[dict[str, list[Any]]], time_budget_s: flo
         # was descheduled (shared machine), not that the solver ignored its deadline
         "max_cpu_ms": float(np.max(cpu)) if cpu else float("nan"),
         "mean_cpu_ms": _mean(cpu),
+        "p95_cpu_ms": float(np.percentile(cpu, 95)) if cpu else float("nan"),
+        # inner_maxima = "multi": the worst of the target's maxima certified (docs/SOLVER.md)
+        "certified_pct": 100.0 * _mean(pooled["certified"], 0.0),
         "first_attempt_pct": 100.0 * _mean(pooled["first"], 0.0),
         # both criteria: the verified local min-max ("converged", "verified") and first-order stationary
         "converged_pct": 100.0 * _mean(pooled["converged"], 0.0),
@@ -224,6 +231,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
     load0 = os.getloadavg()
     ldf = future_lambda_d if future_lambda_d is not None else params.lambda_d
     multi = len(seeds) > 1
+    certified = options.inner_maxima == "multi"
     seed_txt = f"seeds {','.join(map(str, seeds))} pooled" if multi else f"seed {seeds[0]}"
     what = ("what the daemon flies (its defaults)" if formulation == "daemon"
             else "Table 1's formulation with the paper's rules")
@@ -232,12 +240,15 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
           f"lambda_d = {params.lambda_d} (future d: {ldf}), MHE residual weights "
           f"{params.mhe_residual_weights!r}; solver: first-order policy {options.first_order_policy!r}, "
           f"restart rule {options.restart_rule!r}, {options.max_iterations} iterations, "
+          + ("inner maxima 'multi' (the worst of the target's local maxima; iterations are the "
+             "max player's), " if certified else "") +
           f"{options.max_attempts} attempts, wall budget {budget}; {steps} steps/case "
           f"({WARMUP_STEPS} warm-up), {seed_txt}, build {build_s:.1f} s, compiled={problem.solver.compiled}, "
           f"values {'baked' if baked else 'runtime'}, "
           f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     header = (f"{'case':<11}{'min':>7}{'mean':>7}{'std':>7}{'p95':>7}{'max':>8}{'iter':>6}{'it95':>6}"
               f"{'1st%':>7}{'fo%':>7}{'ver%':>7}" + (f"{'seeds ver%':>14}" if multi else "") +
+              (f"{'cert%':>7}{'cpu95':>7}" if certified else "") +
               f"{'cpu':>7}{'cpu/it':>7}"
               f"  | paper min/mean/std/conv%   est_err/noise m  wind_err")
     print(header)
@@ -252,6 +263,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
         print(f"{name:<11}{r['min_ms']:7.1f}{r['mean_ms']:7.1f}{r['std_ms']:7.1f}{r['p95_ms']:7.1f}"
               f"{r['max_ms']:8.1f}{r['mean_iterations']:6.1f}{r['p95_iterations']:6.0f}"
               f"{r['first_attempt_pct']:7.1f}{r['first_order_pct']:7.1f}{r['converged_pct']:7.1f}{spread}"
+              + (f"{r['certified_pct']:7.1f}{r['p95_cpu_ms']:7.1f}" if certified else "") +
               f"{r['mean_cpu_ms']:7.1f}{r['cpu_ms_per_iteration']:7.3f}"
               f"  | {paper[0]:>4.0f} {paper[1]:>4.0f} {paper[2]:>4.0f} {paper[3]:>4.0f}%"
               f"        {r['mean_est_err_m']:5.2f}/{r['mean_noise_m']:5.2f}"
@@ -261,6 +273,7 @@ def _run_table(params: TrackingParams, future_lambda_d: float | None, names: lis
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     return {"formulation": formulation, "first_order_policy": options.first_order_policy,
             "restart_rule": options.restart_rule, "max_iterations": options.max_iterations,
+            "inner_maxima": options.inner_maxima,
             "max_attempts": options.max_attempts,
             "n_aircraft": params.n_aircraft, "lambda_d": params.lambda_d, "lambda_d_future": ldf,
             "mhe_residual_weights": params.mhe_residual_weights, "steps": steps, "seeds": seeds,
@@ -306,6 +319,10 @@ def main(argv: list[str] | None = None) -> int:
                          "(the daemon's) or 'apply' (the paper's); default: the formulation's")
     ap.add_argument("--restart-rule", choices=RESTART_RULES, default=None,
                     help="'daemon' or 'paper' (see planner.params.SolverOptions); default: the formulation's")
+    ap.add_argument("--inner-maxima", choices=INNER_MAXIMA, default=INNER_MAXIMA[0],
+                    help="'single' (default): one local saddle point; 'multi': the aircraft minimise the "
+                         "worst of the target's local maxima found, a step CONVERGED when certified "
+                         "(adds the cert%% and cpu95 columns; docs/SOLVER.md, 'Certified steps')")
     ap.add_argument("--mhe-residual-weights", choices=MHE_RESIDUAL_WEIGHTS, default=None,
                     help="weights of eq. (10)'s measurement residuals: 'paper' (the plain norm, Table 1) or "
                          "'noise' (each aircraft's heading and roll residual whitened by its noise, as the "
@@ -343,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=seeds[0],
         first_order_policy=args.first_order_policy or ("apply" if paper else "fallback"),
         restart_rule=args.restart_rule or ("paper" if paper else "daemon"),
+        inner_maxima=args.inner_maxima,
     )
     table2, source = _table2()
     print(f"paper's Table 2 from {source}")

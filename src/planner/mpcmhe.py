@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 from planner.cost import condensed_cost
 from planner.minmax import CompileMode, Evaluator, MinMaxProblem, MinMaxResult, MinMaxSettings, MinMaxStatus
+from planner.minmax.worst_maxima import WorstMaximaResult, WorstMaximaSettings, WorstMaximaSolver
 from planner.models import (
     accel_set_constraints,
     problem_coefficients,
@@ -192,11 +193,26 @@ class MpcMheProblem:
         scale = self.tuning.objective_scale
         name = f"mpcmhe_n{n}_l{big_l}_k{big_k}" + ("" if runtime_values else "_baked")
         self.solver = MinMaxProblem(u, z, scale * cost, fu, fz, p, compile=self.tuning.compile, name=name)
+        # the expressions of the max player's problem alone, built on first use (inner_maxima = "multi")
+        self._expressions = (u, z, scale * cost, fu, fz, p, name)
+        self._worst_maxima: WorstMaximaSolver | None = None
+        self._worst_maxima_lock = threading.Lock()
         traj = ca.Function("traj", [u, z, p], [ca.densify(ca.horzcat(*states).T), cost])
         # buffer interface (no DM conversions, much cheaper than traj(u, z, p)); its buffers are
         # shared, so calls are serialised (a problem may be shared by several controllers)
         self._traj = Evaluator(traj)
         self._traj_lock = threading.Lock()
+
+    def worst_maxima_solver(self) -> WorstMaximaSolver:
+        """The solver of min_u max over the target's local maxima (``SolverOptions.inner_maxima =
+        "multi"``), sharing ``solver``; its max-player problem is compiled (or loaded from the disk
+        cache) on the first call."""
+        with self._worst_maxima_lock:
+            if self._worst_maxima is None:
+                u, z, obj, fu, fz, p, name = self._expressions
+                self._worst_maxima = WorstMaximaSolver.build(
+                    u, z, obj, fu, fz, p, compile=self.tuning.compile, name=name, problem=self.solver)
+            return self._worst_maxima
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -258,6 +274,9 @@ class _Solution:
     lam: FloatArray | None
     #: (K, 2) the target's worst-case future inputs of the last applied solve, shifted like ``u``
     d_plan: FloatArray | None = None
+    #: ``inner_maxima = "multi"``: the other local maxima of the target found (caller's frame), starts
+    #: of the next step's search
+    other_z: tuple[FloatArray, ...] = ()
 
 
 class MpcMhe:
@@ -304,6 +323,8 @@ class MpcMhe:
         self.last_solution: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._psi_unwrapped: list[FloatArray] = []
         self._prev_first_input: FloatArray | None = None
+        #: ``inner_maxima = "multi"``: the WorstMaximaResult of the last step (diagnostics).
+        self.last_worst_maxima: WorstMaximaResult | None = None
 
     # ------------------------------------------------------------------------------------ public
 
@@ -345,6 +366,8 @@ class MpcMhe:
                 return PlanResult(status=PlanStatus.WARMING_UP, roll_commands_rad=None,
                                   solve_time_s=time.perf_counter() - t0)
             try:
+                if self.options.inner_maxima == "multi":
+                    return self._solve_step_worst_maxima(t0)
                 return self._solve_step(t0)
             except (np.linalg.LinAlgError, ArithmeticError):
                 # a numerical breakdown of this step (a factorisation or an overflow the solver's own
@@ -447,9 +470,19 @@ class MpcMhe:
         prev = self._prev
         if prev is None:
             return None
+        u_prev = prev.u
+        z = self._shifted_z(prev.z, p, ys, origin, offsets)
+        u = np.vstack([u_prev[1:], u_prev[-1:]])
+        lam = None
+        if prev.lam is not None:
+            lam = self._shift_multipliers(prev.lam)
+        return self._interior_u(u.reshape(-1)), z, lam
+
+    def _shifted_z(self, z_prev: FloatArray, p: FloatArray, ys: FloatArray, origin: FloatArray,
+                   offsets: FloatArray) -> FloatArray:
+        """A previous step's z (caller's frame) shifted one step into this window, strictly inside D, W."""
         pr = self.params
         n, nx = pr.n_aircraft, pr.state_dim
-        u_prev, z_prev = prev.u, prev.z
         x0p = z_prev[:nx]
         d_prev = z_prev[nx: nx + self.problem.n_d].reshape(-1, 2)
         w = z_prev[nx + self.problem.n_d:]
@@ -466,12 +499,7 @@ class MpcMhe:
             gap = x0[4 * j + 2] - ys[0, 4 * j + 2]
             x0[4 * j + 2] = ys[0, 4 * j + 2] + (np.remainder(gap + math.pi, TWO_PI) - math.pi)
         d = np.vstack([d_prev[1:], d_prev[-1:]])
-        u = np.vstack([u_prev[1:], u_prev[-1:]])
-        z = self._feasible_z(x0, d.reshape(-1), w)
-        lam = None
-        if prev.lam is not None:
-            lam = self._shift_multipliers(prev.lam)
-        return self._interior_u(u.reshape(-1)), z, lam
+        return self._feasible_z(x0, d.reshape(-1), w)
 
     def _shift_multipliers(self, lam: FloatArray) -> FloatArray:
         n, big_k = self.params.n_aircraft, self.params.future_horizon
@@ -615,6 +643,91 @@ class MpcMhe:
         res_fb = self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets, total_iter,
                               attempts, False, t0, cost_valid=False, first_order=any_first_order,
                               source="previous_plan")
+        if d_plan is None:
+            return replace(res_fb, worst_case_target_accel_mps2=None, worst_case_source="")
+        return replace(res_fb, worst_case_target_accel_mps2=d_plan[0].copy())
+
+    def _boundary_future_d(self, z: FloatArray, ys: FloatArray, sense: float) -> FloatArray:
+        """z with its future accelerations replaced by the largest acceleration in D pointing away from
+        (``sense`` = 1) or towards (-1) the nearer aircraft, pulled strictly inside D."""
+        pr = self.params
+        n, nx, big_l = pr.n_aircraft, pr.state_dim, pr.past_horizon
+        tg = ys[-1, 4 * n: 4 * n + 2]
+        dists = [float(np.hypot(*(ys[-1, 4 * j: 4 * j + 2] - tg))) for j in range(n)]
+        j = int(np.argmin(dists))
+        away = tg - ys[-1, 4 * j: 4 * j + 2]
+        norm = float(np.max(np.abs(away)))
+        d = z[nx: nx + self.problem.n_d].reshape(-1, 2).copy()
+        if norm > 0.0:
+            d[big_l:] = sense * away / norm * pr.max_target_accel_mps2
+        return self._feasible_z(z[:nx], d.reshape(-1), z[nx + self.problem.n_d:])
+
+    def _solve_step_worst_maxima(self, t0: float) -> PlanResult:
+        """One step with ``SolverOptions.inner_maxima = "multi"``: the aircraft minimise the worst of
+        the target's local maxima (planner.minmax.worst_maxima) found from the shifted previous
+        maxima (the warm start first), bang-bang boundary starts of D away from and towards the nearer
+        aircraft and, without a previous solution, the cold start. CONVERGED when the answer is
+        certified; a first-order (not certified) answer is applied as STATIONARY under
+        ``first_order_policy = "apply"``; otherwise the previous plan (FALLBACK) as in the saddle mode."""
+        pr = self.params
+        opts = self.options
+        n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
+        p, origin, offsets, ys = self._window()
+        w_guess = np.zeros(2) if self._prev is None else self._prev.z[nx + self.problem.n_d:]
+        warm = self._warm_start(p, ys, origin, offsets)
+        starts: list[FloatArray] = []
+        if warm is not None:
+            u0 = warm[0]
+            starts.append(warm[1])
+            assert self._prev is not None
+            starts.extend(self._shifted_z(zo, p, ys, origin, offsets) for zo in self._prev.other_z)
+            base = warm[1]
+        else:
+            u0 = self._interior_u(np.tile(ys[-1, [4 * j + 3 for j in range(n)]], big_k))
+            base = self._feasible_z(self._cold_x0(ys), np.zeros(self.problem.n_d), w_guess)
+            starts.append(base)
+        starts.extend(self._boundary_future_d(base, ys, sense) for sense in (1.0, -1.0))
+        settings = WorstMaximaSettings(gradient_tolerance=opts.gradient_tolerance,
+                                       complementarity_tolerance=opts.complementarity_tolerance,
+                                       deadline=t0 + opts.time_budget_s)
+        res = self.problem.worst_maxima_solver().solve(u0, starts, p, settings)
+        self.last_worst_maxima = res
+        first_input = p[:n].copy()
+        apply = res.certified or (res.first_order and opts.first_order_policy == "apply")
+        if apply and res.worst is not None:
+            worst = res.worst
+            sol = _Solution(u=res.u.reshape(big_k, n), z=self._to_caller_z(worst.z, origin, offsets),
+                            lam=None,
+                            d_plan=worst.z[nx + 2 * big_l: nx + 2 * (big_l + big_k)].reshape(big_k, 2).copy(),
+                            other_z=tuple(self._to_caller_z(m.z, origin, offsets) for m in res.maxima[1:]))
+            self._prev = sol
+            self._prev_first_input = first_input
+            self.last_solution = (res.u.copy(), worst.z.copy(), p.copy())
+            status = PlanStatus.CONVERGED if res.certified else PlanStatus.STATIONARY
+            out = self._result(status, res.u, worst.z, p, origin, offsets, res.inner_iterations, 1,
+                               warm is not None, t0, first_order=res.first_order, verified=False)
+            return replace(out, certified=res.certified, n_maxima=len(res.maxima))
+        if self._prev is None:
+            return PlanResult(
+                status=PlanStatus.FAILED,
+                roll_commands_rad=np.clip(ys[-1, [4 * j + 3 for j in range(n)]], -pr.max_roll_rad,
+                                          pr.max_roll_rad),
+                iterations=res.inner_iterations, attempts=1, solve_time_s=time.perf_counter() - t0,
+                first_order_stationary=res.first_order, n_maxima=len(res.maxima),
+            )
+        assert warm is not None
+        z_fb = res.worst.z if res.worst is not None else warm[1]
+        u_plan = np.vstack([self._prev.u[1:], self._prev.u[-1:]])
+        d_plan = self._prev.d_plan
+        if d_plan is not None:
+            d_plan = np.vstack([d_plan[1:], d_plan[-1:]])
+        self._prev = _Solution(u=u_plan, z=self._to_caller_z(z_fb, origin, offsets), lam=None, d_plan=d_plan,
+                               other_z=self._prev.other_z)
+        self._prev_first_input = first_input
+        res_fb = self._result(PlanStatus.FALLBACK, u_plan.reshape(-1), z_fb, p, origin, offsets,
+                              res.inner_iterations, 1, False, t0, cost_valid=False,
+                              first_order=res.first_order, source="previous_plan")
+        res_fb = replace(res_fb, n_maxima=len(res.maxima))
         if d_plan is None:
             return replace(res_fb, worst_case_target_accel_mps2=None, worst_case_source="")
         return replace(res_fb, worst_case_target_accel_mps2=d_plan[0].copy())

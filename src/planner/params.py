@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, fields
 from planner.errors import InvalidParameterError
 
 __all__ = ["DAEMON_LAMBDA_D", "DAEMON_LAMBDA_D_ONE_AIRCRAFT", "DAEMON_MHE_RESIDUAL_WEIGHTS",
-           "FIRST_ORDER_POLICIES", "MHE_RESIDUAL_WEIGHTS", "RESTART_RULES", "GeolocationNoise",
-           "SolverOptions", "TrackingParams"]
+           "FIRST_ORDER_POLICIES", "INNER_MAXIMA", "MHE_RESIDUAL_WEIGHTS", "RESTART_RULES",
+           "GeolocationNoise", "SolverOptions", "TrackingParams"]
 
 #: Roll-loop bandwidth alpha_phi [1/s] used until the emulator's identified value is fed in. The paper
 #: does not give it (planner/data/paper_tables.json, notes); 1/alpha_phi = 0.5 s is typical of a small
@@ -32,6 +32,8 @@ DAEMON_MHE_RESIDUAL_WEIGHTS = "noise"
 #: values of SolverOptions.first_order_policy and SolverOptions.restart_rule (first = default)
 FIRST_ORDER_POLICIES = ("fallback", "apply")
 RESTART_RULES = ("daemon", "paper")
+#: values of SolverOptions.inner_maxima (first = default)
+INNER_MAXIMA = ("single", "multi")
 
 
 def _require(condition: bool, message: str) -> None:
@@ -210,6 +212,13 @@ class SolverOptions:
             gets ``max_iterations`` (140), the warm start is followed by random restarts only, no
             curvature-run cut, and the wall budget is the sample period T_s (the paper counts a step
             as converged when it converged and took less than T_s).
+        inner_maxima: ``"single"`` (default): the interior-point solver seeks one local saddle point
+            (the restart rule and first-order policy above apply). ``"multi"``: the target's local
+            maxima are treated explicitly: the aircraft minimise the worst of the target's verified
+            local maxima found (planner.minmax.worst_maxima), searched from the warm start, the
+            previous step's maxima and boundary starts of D, within ``time_budget_s``; a step is
+            CONVERGED when that answer is certified (docs/SOLVER.md, "Certified steps"), and
+            otherwise follows ``first_order_policy``.
     """
 
     max_iterations: int = 140
@@ -220,6 +229,7 @@ class SolverOptions:
     seed: int = 0
     first_order_policy: str = "fallback"
     restart_rule: str = "daemon"
+    inner_maxima: str = "single"
 
     def __post_init__(self) -> None:
         _require_finite(self)
@@ -232,3 +242,4 @@ class SolverOptions:
                  f"first_order_policy must be one of {', '.join(FIRST_ORDER_POLICIES)}")
         _require(self.restart_rule in RESTART_RULES,
                  f"restart_rule must be one of {', '.join(RESTART_RULES)}")
+        _require(self.inner_maxima in INNER_MAXIMA, f"inner_maxima must be one of {', '.join(INNER_MAXIMA)}")

@@ -113,10 +113,15 @@ class PlanResult:
             residuals within tolerance, whatever the curvature there).
         verified_minmax: an attempt of this step ended at a verified local min-max point (gradient
             <= tolerance, complementarity <= tolerance, no inertia correction left); implies
-            ``first_order_stationary``; equals ``status is CONVERGED`` for the min-max planner.
+            ``first_order_stationary``; equals ``status is CONVERGED`` for the min-max planner in its
+            default (single-saddle) mode.
         worst_case_source: where ``worst_case_target_accel_mps2`` comes from: ``"solve"`` (this step's
             converged or applied stationary solve), ``"previous_plan"`` (a FALLBACK step: the previous
             solution's d*_{k|k-1}, never an unconverged attempt's) or ``""`` (none).
+        certified: ``SolverOptions.inner_maxima = "multi"`` only: the commands minimise the worst of
+            the target's verified local maxima found, certified as in planner.minmax.worst_maxima
+            (status CONVERGED; ``verified_minmax`` stays reserved for the single-saddle test).
+        n_maxima: ``inner_maxima = "multi"`` only: the number of the target's local maxima kept.
     """
 
     status: PlanStatus
@@ -135,6 +140,8 @@ class PlanResult:
     first_order_stationary: bool = False
     verified_minmax: bool = False
     worst_case_source: str = ""
+    certified: bool = False
+    n_maxima: int = 0
 
     @property
     def converged(self) -> bool:
