@@ -104,6 +104,9 @@ class MpcMheTuning:
             cold start saves more than the few warm attempts it cuts short cost (docs/SOLVER.md,
             "Tuning measurements behind the solver's defaults").
         compile: "auto" (C if gcc works, else SX), "c", or "none".
+        worst_maxima_saddle_start: ``SolverOptions.inner_maxima = "multi"``: start the search for
+            the target's maxima with one first-order saddle-point attempt (its u the min player's start,
+            its z searched from and mirrored through).
     """
 
     objective_scale: float = 1e-2
@@ -119,6 +122,7 @@ class MpcMheTuning:
     compile: CompileMode = "auto"
     curvature_steps_first_order: bool = False
     eps_max_first_order: float = 1e6
+    worst_maxima_saddle_start: bool = True
 
 
 def _check_future_lambda_d(future_lambda_d: float | None) -> None:
@@ -687,10 +691,35 @@ class MpcMhe:
             base = self._feasible_z(self._cold_x0(ys), np.zeros(self.problem.n_d), w_guess)
             starts.append(base)
         starts.extend(self._boundary_future_d(base, ys, sense) for sense in (1.0, -1.0))
+        deadline = t0 + (pr.sample_period_s if opts.restart_rule == "paper" else opts.time_budget_s)
+        saddle_iterations = 0
+        mirror = 0
+        if self.tuning.worst_maxima_saddle_start:
+            # one saddle-point attempt from the warm (or cold) start, stopped at its first first-order
+            # point: its u is a good start for the min player, its z (often a saddle of the target's
+            # problem) is searched from first and mirrored through
+            lam0 = warm[2] if warm is not None else None
+            mu0 = self.tuning.mu_initial_warm if warm is not None else self.tuning.mu_initial_cold
+            st_s = MinMaxSettings(max_iterations=self.tuning.attempt_iterations or opts.max_iterations,
+                                  gradient_tolerance=opts.gradient_tolerance,
+                                  complementarity_tolerance=opts.complementarity_tolerance,
+                                  mu_schedule=self.tuning.mu_schedule,  # type: ignore[arg-type]
+                                  eps_shrink=self.tuning.eps_shrink, eps_max=self.tuning.eps_max_first_order,
+                                  deadline=deadline, acceptance="first_order",
+                                  curvature_steps=self.tuning.curvature_steps_first_order, mu_initial=mu0)
+            sres = self.problem.solver.solve(u0, starts[0], p, st_s, multipliers0=lam0)
+            self.last_solver_result = sres
+            saddle_iterations = sres.iterations
+            if sres.first_order and np.all(np.isfinite(sres.z)):
+                u0 = self._interior_u(sres.u)
+                starts.insert(0, self._feasible_z(sres.z[:nx], sres.z[nx: nx + self.problem.n_d],
+                                                  sres.z[nx + self.problem.n_d:]))
+                mirror = 1
         settings = WorstMaximaSettings(gradient_tolerance=opts.gradient_tolerance,
                                        complementarity_tolerance=opts.complementarity_tolerance,
-                                       deadline=t0 + opts.time_budget_s)
+                                       deadline=deadline, mirror_starts=mirror)
         res = self.problem.worst_maxima_solver().solve(u0, starts, p, settings)
+        res.inner_iterations += saddle_iterations
         self.last_worst_maxima = res
         first_input = p[:n].copy()
         apply = res.certified or (res.first_order and opts.first_order_policy == "apply")

@@ -148,3 +148,54 @@ def test_the_certificate_is_relative_to_the_maxima_found() -> None:
     res = solver.solve(np.array([0.5]), [np.array([0.9, 0.0]), np.array([-0.9, 0.0])])
     assert res.certified
     assert res.value == pytest.approx(1.09, abs=1e-3)
+
+
+def test_the_planner_in_multi_mode_applies_only_certified_worst_maxima() -> None:
+    """MpcMhe with inner_maxima = "multi" at Table 1's lambda_d = 10: a CONVERGED step is certified,
+    and each maximum it kept is, checked independently from the problem's derivatives, a strict
+    local maximiser of the target's problem (KKT residuals within tolerance, W_zz negative definite
+    by its eigenvalues)."""
+    from planner.mpcmhe import MpcMhe, MpcMheProblem
+    from planner.params import SolverOptions, TrackingParams
+    from planner.simulation import ConstantVelocityTarget, TruthSimulation
+    from planner.types import PlanStatus
+
+    params = TrackingParams()
+    assert params.lambda_d == 10.0
+    problem = MpcMheProblem(params)
+    # a wall budget that never binds: the test does not depend on the machine's load
+    ctl = MpcMhe(params, SolverOptions(inner_maxima="multi", time_budget_s=60.0), problem=problem)
+    sim = TruthSimulation(params, target=ConstantVelocityTarget(velocity_mps=(7.5, 0.0)), wind_mps=(3.0, 0.0),
+                          seed=0)
+    solver = problem.solver
+    n_u = solver.n_u
+    rows = slice(solver.n_fu, solver.n_fu + solver.n_fz)
+    u = sim.truth_state[3:8:4].copy()
+    certified = 0
+    for _k in range(params.past_horizon + 6):
+        res = ctl.step(sim.measure())
+        if res.status is not PlanStatus.WARMING_UP:
+            assert res.certified == (res.status is PlanStatus.CONVERGED)
+            assert not res.verified_minmax
+        if res.certified:
+            certified += 1
+            wm = ctl.last_worst_maxima
+            assert wm is not None
+            assert ctl.last_solution is not None
+            _, _, p = ctl.last_solution
+            assert res.n_maxima == len(wm.maxima) >= 1
+            for m in wm.maxima:
+                lam = np.zeros(solver.n_fu + solver.n_fz)
+                lam[rows] = m.lam
+                _, g, big_f, jac, hess = solver.derivatives(wm.u, m.z, lam, p)
+                fz, jz = big_f[rows], jac[rows, n_u:]
+                assert np.all(fz > 0.0)
+                assert np.max(np.abs(g[n_u:] + jz.T @ m.lam)) <= 1e-4
+                assert np.max(m.lam * fz) <= 1e-5
+                w_zz = hess[n_u:, n_u:] - (jz.T * (m.lam / fz)) @ jz
+                assert np.max(np.linalg.eigvalsh(w_zz)) < 0.0
+            assert np.all(np.abs(res.planned_roll_commands_rad) <= params.max_roll_rad)
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        sim.advance(u)
+    assert certified >= 1

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -74,12 +74,17 @@ class WorstMaximaSettings:
         mu_initial: barrier parameter of a maximisation from one of the caller's starts.
         mu_follow: barrier parameter of a branch's re-maximisation at a trial u (warm multipliers).
         max_follow_iterations: iteration cap of that re-maximisation.
+        predict_follow: start it from the sensitivity prediction z_i + dz_i/du du when that is
+            strictly feasible (else, and if that fails, from z_i).
+        follow_curvature_steps: that re-maximisation may take the max player's curvature steps (off:
+            a start outside the branch's region of concavity fails at once instead of wandering).
         max_maxima: the set keeps at most this many maxima (the highest).
         distinct_tolerance: two maxima whose z differ by less than this (inf norm) are one.
         trust_radius, trust_radius_initial: the largest and the initial bound on |du| per component
             (doubled after a full step, cut after a rejected one: a branch's linearisation holds only
             over a short distance where the max player's active set changes).
         research_at_solution: search again from every start at the solution (condition 4).
+        mirror_starts: the first this many starts are also mirrored through (see ``_search``).
         deadline: absolute time.perf_counter() after which the solve stops (uncertified).
     """
 
@@ -90,11 +95,14 @@ class WorstMaximaSettings:
     mu_initial: float = 1e-2
     mu_follow: float = 1e-3
     max_follow_iterations: int = 20
+    predict_follow: bool = True
+    follow_curvature_steps: bool = True
     max_maxima: int = 4
     distinct_tolerance: float = 1e-3
     trust_radius: float = 0.5
     trust_radius_initial: float = 0.05
     research_at_solution: bool = True
+    mirror_starts: int = 0
     deadline: float | None = None
 
     def __post_init__(self) -> None:
@@ -104,7 +112,7 @@ class WorstMaximaSettings:
             if not (math.isfinite(v) and v > 0.0):
                 raise InvalidParameterError(f"{name} must be finite and > 0, got {v!r}")
         if min(self.max_outer_iterations, self.max_inner_iterations, self.max_follow_iterations,
-               self.max_maxima) < 1:
+               self.max_maxima) < 1 or self.mirror_starts < 0:
             raise InvalidParameterError("iteration counts and max_maxima must be >= 1")
 
 
@@ -271,11 +279,11 @@ class WorstMaximaSolver:
                                    ca.vertcat(u, p), compile=compile, name=f"{name}_max_player")
         return cls(full, max_player)
 
-    def _settings(self, st: WorstMaximaSettings, mu0: float) -> MinMaxSettings:
-        return MinMaxSettings(max_iterations=st.max_inner_iterations,
+    def _settings(self, st: WorstMaximaSettings, mu0: float, follow: bool) -> MinMaxSettings:
+        return MinMaxSettings(max_iterations=st.max_follow_iterations if follow else st.max_inner_iterations,
                               gradient_tolerance=st.gradient_tolerance,
                               complementarity_tolerance=st.complementarity_tolerance, mu_initial=mu0,
-                              deadline=st.deadline)
+                              deadline=st.deadline, curvature_steps=st.follow_curvature_steps or not follow)
 
     def maximise(self, u: FloatArray, z0: FloatArray, p: FloatArray | None, settings: WorstMaximaSettings,
                  lam0: FloatArray | None = None, mu0: float | None = None) -> LocalMaximum | None:
@@ -286,7 +294,8 @@ class WorstMaximaSolver:
         derivatives at the maximiser. None if the start is infeasible or the result not finite."""
         u = np.asarray(u, float).reshape(-1)
         pz = np.concatenate([u, np.zeros(0) if p is None else np.asarray(p, float).reshape(-1)])
-        res = self.max_player.solve(np.zeros(0), z0, pz, self._settings(settings, mu0 or settings.mu_initial),
+        res = self.max_player.solve(np.zeros(0), z0, pz,
+                                    self._settings(settings, mu0 or settings.mu_initial, lam0 is not None),
                                     multipliers0=lam0)
         self.inner_iterations += res.iterations
         if res.status is MinMaxStatus.INFEASIBLE_START or not np.all(np.isfinite(res.z)):
@@ -317,11 +326,24 @@ class WorstMaximaSolver:
 
     def _search(self, u: FloatArray, starts: list[FloatArray], p: FloatArray | None,
                 st: WorstMaximaSettings) -> list[LocalMaximum]:
+        """The verified maxima found from each start; for the first ``mirror_starts`` starts also from
+        the mirror image z0 - t (z_i - z0) of the start z0 through it (t = 1, 1/2, 1/4: the first strictly
+        feasible), where the ascent moved away from z0: a start at a saddle of the max player has a
+        competing maximum on its other side."""
         found = []
-        for z0 in starts:
+        for i, z0 in enumerate(starts):
             m = self.maximise(u, z0, p, st)
             if m is not None and m.verified:
                 found.append(m)
+            if i >= st.mirror_starts or m is None or float(np.max(np.abs(m.z - z0))) <= st.distinct_tolerance:
+                continue
+            for t in (1.0, 0.5, 0.25):
+                zm = z0 - t * (m.z - z0)
+                if np.all(self.problem.constraints(u, zm, p)[self._rz] > 0.0):
+                    mm = self.maximise(u, zm, p, st)
+                    if mm is not None and mm.verified:
+                        found.append(mm)
+                    break
         return found
 
     def _merge(self, maxima: list[LocalMaximum], st: WorstMaximaSettings) -> list[LocalMaximum]:
@@ -339,14 +361,13 @@ class WorstMaximaSolver:
         is rejected: dropping a maximum would lower Phi artificially)."""
         out = []
         ut = u + du
-        stf = replace(st, max_inner_iterations=st.max_follow_iterations)
         for m in maxima:
             res = None
             zp = m.z + m.sensitivity @ du
-            if np.all(self.problem.constraints(ut, zp, p)[self._rz] > 0.0):
-                res = self.maximise(ut, zp, p, stf, lam0=m.lam, mu0=st.mu_follow)
+            if st.predict_follow and np.all(self.problem.constraints(ut, zp, p)[self._rz] > 0.0):
+                res = self.maximise(ut, zp, p, st, lam0=m.lam, mu0=st.mu_follow)
             if res is None or not res.verified:
-                res = self.maximise(ut, m.z, p, stf, lam0=m.lam, mu0=st.mu_follow)
+                res = self.maximise(ut, m.z, p, st, lam0=m.lam, mu0=st.mu_follow)
             if res is None or not res.verified:
                 return None
             out.append(res)
