@@ -133,7 +133,8 @@ def run_steps(name: str, steps: int, params: TrackingParams, options: SolverOpti
             rec["iterations"].append(res.iterations)
             rec["attempts"].append(res.attempts)
             rec["first"].append(bool(res.first_attempt_converged))
-            rec["converged"].append(res.status is PlanStatus.CONVERGED)
+            # a verified local min-max (in the "multi" mode CONVERGED means certified instead)
+            rec["converged"].append(res.status is PlanStatus.CONVERGED and not res.certified)
             rec["first_order"].append(bool(res.first_order_stationary))
             rec["certified"].append(bool(res.certified))
             x = sim.truth_state

@@ -734,7 +734,7 @@ class MpcMhe:
             self.last_solution = (res.u.copy(), worst.z.copy(), p.copy())
             status = PlanStatus.CONVERGED if res.certified else PlanStatus.STATIONARY
             out = self._result(status, res.u, worst.z, p, origin, offsets, res.inner_iterations, 1,
-                               warm is not None, t0, first_order=res.first_order, verified=False)
+                               res.certified, t0, first_order=res.first_order, verified=False)
             return replace(out, certified=res.certified, n_maxima=len(res.maxima))
         if self._prev is None:
             return PlanResult(
