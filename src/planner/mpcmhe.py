@@ -22,6 +22,9 @@ attempt closest to stationarity (they use y_k), and the step's status says so.
 ``SolverOptions.restart_rule = "paper"`` replaces these restarts by the paper's (140 iterations for
 every attempt, random restarts, T_s of wall time), and ``first_order_policy = "apply"`` accepts a
 first-order stationary point that is not verified as a local min-max (status STATIONARY).
+``SolverOptions.inner_maxima = "multi"`` solves instead min over u of the worst of the target's
+local maxima found (planner.minmax.worst_maxima; a step is CONVERGED when that answer is certified,
+docs/SOLVER.md "Certified steps"), the default ``"single"`` seeks one local saddle point as above.
 
 With Table 1's lambda_d = 10, J_k is convex in the early future target accelerations wherever the
 bounds of D are inactive (the curvature of the summed g there exceeds 2 lambda_d), so the max
