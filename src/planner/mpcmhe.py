@@ -674,8 +674,9 @@ class MpcMhe:
         the target's local maxima (planner.minmax.worst_maxima) found from the shifted previous
         maxima (the warm start first), bang-bang boundary starts of D away from and towards the nearer
         aircraft and, without a previous solution, the cold start. CONVERGED when the answer is
-        certified; a first-order (not certified) answer is applied as STATIONARY under
-        ``first_order_policy = "apply"``; otherwise the previous plan (FALLBACK) as in the saddle mode."""
+        certified; otherwise, under ``first_order_policy = "apply"``, a first-order answer of the
+        worst-maxima solve or else the saddle attempt's first-order point is applied (STATIONARY, as in
+        the single mode); otherwise the previous plan (FALLBACK) as in the saddle mode."""
         pr = self.params
         opts = self.options
         n, nx, big_l, big_k = pr.n_aircraft, pr.state_dim, pr.past_horizon, pr.future_horizon
@@ -697,6 +698,7 @@ class MpcMhe:
         deadline = t0 + (pr.sample_period_s if opts.restart_rule == "paper" else opts.time_budget_s)
         saddle_iterations = 0
         mirror = 0
+        sres: MinMaxResult | None = None
         if self.tuning.worst_maxima_saddle_start:
             # one saddle-point attempt from the warm (or cold) start, stopped at its first first-order
             # point: its u is a good start for the min player, its z (often a saddle of the target's
@@ -739,6 +741,18 @@ class MpcMhe:
             out = self._result(status, res.u, worst.z, p, origin, offsets, res.inner_iterations, 1,
                                res.certified, t0, first_order=res.first_order, verified=False)
             return replace(out, certified=res.certified, n_maxima=len(res.maxima))
+        if opts.first_order_policy == "apply" and sres is not None and sres.first_order:
+            # not certified: the saddle attempt's first-order point, applied as the single mode does
+            lam = np.concatenate([sres.lambda_u, sres.lambda_z])
+            self._prev = _Solution(
+                u=sres.u.reshape(big_k, n), z=self._to_caller_z(sres.z, origin, offsets), lam=lam,
+                d_plan=sres.z[nx + 2 * big_l: nx + 2 * (big_l + big_k)].reshape(big_k, 2).copy(),
+                other_z=tuple(self._to_caller_z(m.z, origin, offsets) for m in res.maxima))
+            self._prev_first_input = first_input
+            self.last_solution = (sres.u.copy(), sres.z.copy(), p.copy())
+            out = self._result(PlanStatus.STATIONARY, sres.u, sres.z, p, origin, offsets,
+                               res.inner_iterations, 1, False, t0, first_order=True, verified=sres.converged)
+            return replace(out, n_maxima=len(res.maxima))
         if self._prev is None:
             return PlanResult(
                 status=PlanStatus.FAILED,

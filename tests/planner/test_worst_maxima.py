@@ -199,3 +199,36 @@ def test_the_planner_in_multi_mode_applies_only_certified_worst_maxima() -> None
             u = res.roll_commands_rad
         sim.advance(u)
     assert certified >= 1
+
+
+def test_the_multi_mode_under_the_apply_policy_flies_first_order_points_when_not_certified() -> None:
+    """With first_order_policy = "apply" a step that is not certified flies the saddle attempt's
+    first-order point (STATIONARY, its own d*), as the single-saddle mode does."""
+    from planner.mpcmhe import MpcMhe, MpcMheProblem
+    from planner.params import SolverOptions, TrackingParams
+    from planner.simulation import ConstantVelocityTarget, TruthSimulation
+    from planner.types import PlanStatus
+
+    params = TrackingParams()
+    problem = MpcMheProblem(params)
+    ctl = MpcMhe(params, SolverOptions(inner_maxima="multi", first_order_policy="apply", time_budget_s=60.0),
+                 problem=problem)
+    sim = TruthSimulation(params, target=ConstantVelocityTarget(velocity_mps=(7.5, 0.0)), wind_mps=(3.0, 0.0),
+                          seed=1)
+    u = sim.truth_state[3:8:4].copy()
+    statuses = []
+    for _k in range(params.past_horizon + 8):
+        res = ctl.step(sim.measure())
+        if res.status is not PlanStatus.WARMING_UP:
+            statuses.append(res.status)
+            assert res.certified == (res.status is PlanStatus.CONVERGED)
+            if res.status is PlanStatus.STATIONARY:
+                assert res.first_order_stationary
+                assert res.worst_case_source == "solve"
+                assert np.isfinite(res.cost)
+        if res.roll_commands_rad is not None:
+            u = res.roll_commands_rad
+        sim.advance(u)
+    # this run has both kinds of applied steps (and fallbacks where neither answer was found)
+    assert PlanStatus.CONVERGED in statuses
+    assert PlanStatus.STATIONARY in statuses
