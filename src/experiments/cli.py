@@ -30,6 +30,7 @@ from experiments.paper import load_paper_tables
 from experiments.report import CaseSummary, report_json, report_markdown, summarise, summary_table
 from experiments.reproduce import plan_runs, run_experiments
 from experiments.scenarios import AIRFRAMES, AUTOPILOTS, CaseSpec, RunOptions, parse_case_selection
+from experiments.sitl import SITL_ROLL_LIMITS, sitl_max_roll_deg
 from experiments.study_cli import add_study_parser, run_study
 from experiments.teams import TEAM_SIZES, with_team
 from gcs.config import PlannerConfig
@@ -111,6 +112,9 @@ def _common(p: argparse.ArgumentParser, out_default: str) -> None:
                    help="the arduplane SITL binary for --autopilot arduplane-sitl (default: $ARDUPLANE_SITL)")
     p.add_argument("--sitl-speedup", type=_positive, default=RunOptions().sitl_speedup,
                    help="SITL's --speedup (default: %(default)s)")
+    p.add_argument("--sitl-roll-limit", choices=SITL_ROLL_LIMITS, default=RunOptions().sitl_roll_limit,
+                   help="the SITL runs' roll bound: where SITL's airframe turns as fast as the paper's "
+                        "aircraft (40.4 deg), or Table 1's 35 deg (docs/SITL.md; default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write the results as JSON here")
@@ -162,6 +166,7 @@ def _options(args: argparse.Namespace, seeds: tuple[int, ...], jobs: int, planne
         mhe_residual_weights=args.mhe_residual_weights,
         first_order_policy=args.first_order_policy, restart_rule=args.restart_rule,
         autopilot=args.autopilot, sitl_binary=args.sitl_binary, sitl_speedup=args.sitl_speedup,
+        sitl_roll_limit=args.sitl_roll_limit,
         # without lockstep nothing waits for the daemon: run the world in real time, as in the paper
         real_time_factor=1.0 if args.no_lockstep else args.rtf,
     )
@@ -175,7 +180,9 @@ def _header(options: RunOptions, wall_s: float, planners: Sequence[str], n_runs:
         "protocol": f"{options.warmup_s:g} s warm-up (stationary target, discarded), then "
                     f"{options.steady_s:g} s steady state; metrics at the 1 s control ticks",
         "airframe": options.airframe if options.autopilot == "emulator" else
-                    f"ArduPlane SITL (ArduPilot's plane model), --speedup {options.sitl_speedup:g}",
+                    f"ArduPlane SITL (ArduPilot's plane model), --speedup {options.sitl_speedup:g}, "
+                    f"roll limit {sitl_max_roll_deg(options.sitl_roll_limit):.1f} deg "
+                    f"({options.sitl_roll_limit})",
         "aircraft": f"{options.n_aircraft} (altitudes {', '.join(f'{h:g}' for h in options.altitudes_m)} m)",
         "lockstep": str(options.lockstep and options.autopilot == "emulator"),
         "planners": ", ".join(planners),

@@ -131,6 +131,8 @@ class RunOptions:
             ``autopilot-sitl``; the emulator's airframe, lockstep and real-time factor do not apply).
         sitl_binary: the arduplane SITL binary (None: ``$ARDUPLANE_SITL``).
         sitl_speedup: SITL's ``--speedup``; the daemon's wall-clock waits are divided by it.
+        sitl_roll_limit: ``paper-turn-rate`` (default: the roll bound at which SITL's airframe turns as
+            fast as the paper's aircraft) or ``table-1`` (35 deg; :mod:`experiments.sitl`).
     """
 
     warmup_s: float = 30.0
@@ -157,12 +159,15 @@ class RunOptions:
     autopilot: str = "emulator"
     sitl_binary: Path | None = None
     sitl_speedup: float = 2.0
+    sitl_roll_limit: str = "paper-turn-rate"
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
             raise ScenarioError(f"unknown autopilot {self.autopilot!r}; choose from {', '.join(AUTOPILOTS)}")
         if not (0.1 <= self.sitl_speedup <= 20.0):
             raise ScenarioError("sitl_speedup must be in [0.1, 20]")
+        if self.sitl_roll_limit not in ("paper-turn-rate", "table-1"):
+            raise ScenarioError("sitl_roll_limit must be 'paper-turn-rate' or 'table-1'")
         if self.planner not in PLANNERS:
             raise ScenarioError(f"unknown planner {self.planner!r}; choose from {', '.join(PLANNERS)}")
         if self.airframe not in AIRFRAMES:

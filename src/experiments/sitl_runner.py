@@ -44,7 +44,10 @@ def sitl_daemon_config(
     """The daemon's configuration for one SITL run (the emulator's, with the SITL model and timing)."""
     config: dict[str, dict[str, object]] = {k: dict(v) for k, v in daemon_config(
         case, options, seed, paths, gcs_port).items()}
-    for section, values in gcs_overrides_for_sitl(options.sitl_speedup, tuple(options.altitudes_m)).items():
+    overrides = gcs_overrides_for_sitl(
+        options.sitl_speedup, tuple(options.altitudes_m), options.sitl_roll_limit
+    )
+    for section, values in overrides.items():
         config.setdefault(section, {}).update(
             {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
         )
