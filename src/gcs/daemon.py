@@ -147,6 +147,9 @@ class Daemon:
         self._detection_arrived = asyncio.Event()
         self._heartbeat_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
         self._home_seen: dict[int, asyncio.Event] = {s: asyncio.Event() for s in self.sysids}
+        #: set while the tracker waits for a tick (not planning one): what a shutdown waits for
+        self._between_ticks = asyncio.Event()
+        self._between_ticks.set()
         self._tick_wall: dict[int, float] = {}
         self._latency_pending: dict[int, float] = {}
         self._meta_written = False
@@ -404,6 +407,11 @@ class Daemon:
         # setpoints stop first: nothing is sent after this point except by the closing code
         self.streamer.stop_all()
         self._event(Event("info", "shutdown requested: setpoints stopped"))
+        # a tick the planner is solving is finished and recorded (nothing is sent for it any more),
+        # so every planner call has its tick record; bounded by the solve budget
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(self.config.planner.time_budget_s + 2.0):
+                await self._between_ticks.wait()
         raise _ShutdownRequestedError
 
     def _shutdown_io(self) -> None:
@@ -738,7 +746,11 @@ class Daemon:
 
     async def _tracker(self) -> None:
         while True:
+            self._between_ticks.set()
             k, t_ms, trigger_wall, snapshot, trigger = await self._ticks.get()
+            if self._stop.is_set():
+                continue  # shutting down: no new tick
+            self._between_ticks.clear()
             if self._ticks.empty():  # live: let this instant's detections arrive, use the latest state
                 await self._wait_detections(t_ms)
                 snapshot = self.vehicles
