@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
@@ -297,3 +298,42 @@ async def test_a_silent_aircraft_does_not_hold_the_tick_clock() -> None:
             e["what"].startswith("aircraft telemetry stale") and e["sysid"] == 2 for e in h.daemon.events
         )
         assert not any(e["what"] == "aircraft link lost" for e in h.daemon.events)
+
+
+async def test_a_shutdown_during_a_solve_records_that_tick_and_sends_nothing_for_it() -> None:
+    h = Harness()
+    await h.__aenter__()
+    try:
+        await h.engage()
+        started, release = threading.Event(), threading.Event()
+        for p in h.planners.values():
+            step = p.step
+
+            def slow_step(m: Any, step: Callable[[Any], Any] = step) -> Any:
+                started.set()
+                release.wait(10.0)  # the solve outlasts the stop request
+                return step(m)
+
+            p.step = slow_step  # type: ignore[method-assign]
+        k = h.k
+        h.k += 1
+        for a in h.aircraft.values():
+            a.advance(1.0)
+            a.emit(h.stamp_ms(a.sysid, k), TARGET)
+        assert await asyncio.to_thread(started.wait, 10.0)
+        sent = {s: len(a.setpoints) for s, a in h.aircraft.items()}
+        h.daemon.request_stop()
+        await h.event(lambda e: e["what"].startswith("shutdown requested"))
+        release.set()
+        await asyncio.wait_for(h.task, 10)
+        records = []
+        while not h.ticks.empty():
+            records.append(h.ticks.get_nowait())
+        # the planner was called for tick k: its record is written, though nothing went out for it
+        (record,) = [r for r in records if r["k"] == k]
+        assert record["latency_s"] is None
+        await asyncio.sleep(0.05)
+        assert {s: len(a.setpoints) for s, a in h.aircraft.items()} == sent
+    finally:
+        release.set()
+        await h.__aexit__(None, None, None)
