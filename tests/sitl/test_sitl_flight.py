@@ -335,6 +335,35 @@ async def test_the_planners_heading_rate_gain_is_what_arduplane_flies(flight: Fl
         assert 0.65 <= fit.coordination <= 0.85, what
 
 
+async def test_detections_over_mqtt_keep_both_aircraft_commanded(flight: Flight) -> None:
+    await flight.both_tracking()
+    assert flight.daemon.mqtt is not None
+    flight.payload.detections_via = "mqtt"
+    t_switch = flight.ref_now_s()
+
+    def fed_by_mqtt() -> list[dict[str, Any]]:
+        return [r for r in flight.engaged_ticks(t_switch + 1.0)
+                if r["detections"] and {d["source"] for d in r["detections"]} == {"mqtt"}]
+
+    try:
+        await flight.wait("15 engaged ticks fed only by MQTT detections",
+                          lambda: len(fed_by_mqtt()) >= 15, 20.0)
+    finally:
+        flight.payload.detections_via = "mavlink"
+    ticks = fed_by_mqtt()
+    assert all(set(r["commanded_sysids"]) == {1, 2} for r in ticks), "a tick without setpoints"
+    # both cameras are heard, each detection stamped on its aircraft's boot clock at the picture: its
+    # age at the tick is about that of a 5 Hz camera's latest frame (a picture taken while the tick
+    # waited for its detections is slightly younger than the tick); a clock mapped wrong is seconds off
+    assert {d["sysid"] for r in ticks for d in r["detections"]} == {1, 2}
+    ages = [d["age_s"] for r in ticks for d in r["detections"]]
+    assert min(ages) >= -0.5, f"detection ages from {min(ages):.2f} s"
+    assert max(ages) <= 1.0, f"detection ages up to {max(ages):.2f} s"
+    errs = [e for t, _, e in flight.truth if e is not None and ticks[0]["t_s"] <= t <= ticks[-1]["t_s"]]
+    assert errs
+    assert statistics.fmean(errs) <= 15.0, f"mean estimation error {statistics.fmean(errs):.1f} m"
+
+
 async def test_an_operators_mode_change_stops_the_commanding_of_that_aircraft(flight: Flight) -> None:
     await flight.both_tracking()
     other = flight.link(2)
@@ -393,30 +422,6 @@ async def test_stale_detections_stop_all_commanding_and_arduplane_flies_its_own_
         assert flight.mode(s) == MODE_GUIDED
     flight.payload.send_detections = True
     await flight.wait("commanding resumes", lambda: set(flight.daemon.streamer.sysids) == {1, 2}, 60.0)
-
-
-async def test_detections_over_mqtt_keep_both_aircraft_commanded(flight: Flight) -> None:
-    await flight.both_tracking()
-    assert flight.daemon.mqtt is not None
-    flight.payload.detections_via = "mqtt"
-    t_switch = flight.ref_now_s()
-
-    def fed_by_mqtt() -> list[dict[str, Any]]:
-        return [r for r in flight.engaged_ticks(t_switch + 1.0)
-                if r["detections"] and {d["source"] for d in r["detections"]} == {"mqtt"}]
-
-    try:
-        await flight.wait("15 engaged ticks fed only by MQTT detections",
-                          lambda: len(fed_by_mqtt()) >= 15, 20.0)
-    finally:
-        flight.payload.detections_via = "mavlink"
-    ticks = fed_by_mqtt()
-    assert all(set(r["commanded_sysids"]) == {1, 2} for r in ticks), "a tick without setpoints"
-    # both cameras are heard (each detection names its aircraft, on that aircraft's boot clock)
-    assert {d["sysid"] for r in ticks for d in r["detections"]} == {1, 2}
-    errs = [e for t, _, e in flight.truth if e is not None and ticks[0]["t_s"] <= t <= ticks[-1]["t_s"]]
-    assert errs
-    assert statistics.fmean(errs) <= 15.0, f"mean estimation error {statistics.fmean(errs):.1f} m"
 
 
 async def test_a_killed_and_restarted_autopilot_is_reacquired(flight: Flight) -> None:
