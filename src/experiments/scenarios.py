@@ -23,6 +23,7 @@ from pathlib import Path
 
 from experiments.errors import ScenarioError
 from experiments.paper import SCENARIOS, WIND_SPEEDS_MPS
+from experiments.sitl import SITL_ROLL_LIMITS
 from planner.params import FIRST_ORDER_POLICIES, MHE_RESIDUAL_WEIGHTS, RESTART_RULES
 
 __all__ = [
@@ -166,8 +167,8 @@ class RunOptions:
             raise ScenarioError(f"unknown autopilot {self.autopilot!r}; choose from {', '.join(AUTOPILOTS)}")
         if not (0.1 <= self.sitl_speedup <= 20.0):
             raise ScenarioError("sitl_speedup must be in [0.1, 20]")
-        if self.sitl_roll_limit not in ("paper-turn-rate", "table-1"):
-            raise ScenarioError("sitl_roll_limit must be 'paper-turn-rate' or 'table-1'")
+        if self.sitl_roll_limit not in SITL_ROLL_LIMITS:
+            raise ScenarioError(f"sitl_roll_limit must be one of {', '.join(SITL_ROLL_LIMITS)}")
         if self.planner not in PLANNERS:
             raise ScenarioError(f"unknown planner {self.planner!r}; choose from {', '.join(PLANNERS)}")
         if self.airframe not in AIRFRAMES:

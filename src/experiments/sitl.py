@@ -48,18 +48,14 @@ SITL_ALTITUDES_M = (40.0, 45.0)
 
 #: how the SITL runs bound the roll (module docstring): the paper's turn rate, or Table 1's roll.
 SITL_ROLL_LIMITS = ("paper-turn-rate", "table-1")
-#: alpha_g of eq. (2) in the paper: gravity [m/s^2].
-PAPER_HEADING_RATE_GAIN_MPS2 = 9.81
-
-
 def sitl_max_roll_deg(roll_limit: str = "paper-turn-rate") -> float:
     """The roll bound u_bar of the SITL runs [deg]: Table 1's, or the one at which SITL's airframe turns
     as fast as the paper's aircraft at Table 1's (alpha_g u_bar / s equal)."""
-    table_1 = PlannerConfig().max_roll_deg
+    paper = PlannerConfig()  # Table 1's u_bar, and alpha_g = gravity as in the paper
     if roll_limit == "table-1":
-        return table_1
+        return paper.max_roll_deg
     if roll_limit == "paper-turn-rate":
-        return table_1 * PAPER_HEADING_RATE_GAIN_MPS2 / SITL_HEADING_RATE_GAIN_MPS2
+        return paper.max_roll_deg * paper.heading_rate_gain_mps2 / SITL_HEADING_RATE_GAIN_MPS2
     raise ValueError(f"roll_limit must be one of {', '.join(SITL_ROLL_LIMITS)}, got {roll_limit!r}")
 
 
