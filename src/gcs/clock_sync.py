@@ -35,11 +35,12 @@ by two methods, the better available one first:
    when the aircraft sample at unrelated instants; when they sample at the same instants (the
    emulator, GPS-synchronised schedulers) they differ by one telemetry period and the right one is
    the direction whose partner came in the same burst: median gap within ``G`` against beyond
-   ``2 G`` for the other. When the gaps cannot tell (a receiver that drains datagrams in batches,
-   e.g. an emulator in the daemon's own event loop, so that wall time says nothing of sending
-   time), the choice made so far is kept: first the order of the very first pairs (x first heard
-   right after y, before an earlier instant existed to pair with), else a reading equal to the
-   partner's (one shared clock, the usual reason for coincident sampling).
+   ``2 G`` for the other, each over at least :data:`MIN_GAP_SAMPLES` pairs (one read that a busy
+   receiver delayed among the first pairs is not evidence). When the gaps cannot tell (a receiver
+   that drains datagrams in batches or lags behind a sender faster than the wall, so that wall time
+   says nothing of sending time), the choice made so far is kept: first the order of the very
+   first pairs (x first heard right after y, before an earlier instant existed to pair with), else
+   a reading equal to the partner's (one shared clock, the usual reason for coincident sampling).
    Error: exact for coincident samples read in bursts; otherwise ``rho`` times the median
    difference of the two links' one-way delays (including how late a busy receiver read them),
    plus at most ``rho * G``: a few ms at wall rate on a LAN, more with clocks running many times
@@ -70,6 +71,7 @@ from typing import Any
 __all__ = [
     "BURST_GAP_S",
     "HYSTERESIS_MS",
+    "MIN_GAP_SAMPLES",
     "MIN_GPS_SAMPLES",
     "MIN_PAIR_SAMPLES",
     "PAIR_WINDOW",
@@ -83,6 +85,9 @@ BURST_GAP_S = 0.003
 PAIR_WINDOW = 128
 #: telemetry pair samples needed (in the direction used) before an offset is estimated.
 MIN_PAIR_SAMPLES = 1
+#: telemetry pair samples needed in each direction before their median gaps may choose between
+#: them: one read delayed by a busy receiver among the first few samples must not choose.
+MIN_GAP_SAMPLES = 16
 #: GPS boot-epoch samples kept per aircraft, and needed before they are used.
 GPS_WINDOW = 32
 MIN_GPS_SAMPLES = 1
@@ -326,12 +331,13 @@ class ClockSync:
             and len(y.epochs) >= MIN_GPS_SAMPLES
         ):
             return y.epoch_median - x.epoch_median, "gps"
-        found: list[tuple[float, float, bool]] = []  # (median gap, estimate of c_x - c_y, x after y)
+        # (median gap, estimate of c_x - c_y, x after y, samples)
+        found: list[tuple[float, float, bool, int]] = []
         for key, sign in (((x.sysid, y.sysid), 1.0), ((y.sysid, x.sysid), -1.0)):
             summary = self._summarise(key)
             if summary is None:
                 continue
-            found.append((summary[0], sign * summary[1], sign > 0))
+            found.append((summary[0], sign * summary[1], sign > 0, len(self._pairs[key])))
         if not found:
             return None
         pair = (min(x.sysid, y.sysid), max(x.sysid, y.sysid))
@@ -344,14 +350,15 @@ class ClockSync:
             return min(found)[1], "telemetry"
         # The two directions disagree (by about one telemetry period when the aircraft sample at the
         # same instants): the one whose partner came in the same burst (median gap within
-        # BURST_GAP_S) while the other's came in an earlier one (beyond twice that) is right. When
+        # BURST_GAP_S) while the other's came in an earlier one (beyond twice that) is right, once
+        # both have MIN_GAP_SAMPLES (a median of two or three gaps is one delayed read). When
         # the gaps cannot tell them apart (arrivals drained in batches, as from an emulator in the
         # daemon's own event loop: wall time then says nothing about sending time), the choice
         # made so far is kept: the order of the very first pairs (x's first telemetry right after
         # y's, before any earlier instant existed to pair with), else a reading equal to the
         # partner's (one shared clock, the usual reason for coincident samples).
         a, b = sorted(found)
-        if a[0] <= BURST_GAP_S < 0.5 * b[0]:
+        if min(a[3], b[3]) >= MIN_GAP_SAMPLES and a[0] <= BURST_GAP_S < 0.5 * b[0]:
             self._direction[pair] = (x.sysid if a[2] else y.sysid)
             return a[1], "telemetry"
         if pair not in self._direction:

@@ -751,9 +751,9 @@ class Daemon:
             if self._stop.is_set():
                 continue  # shutting down: no new tick
             self._between_ticks.clear()
-            if self._ticks.empty():  # live: let this instant's detections arrive, use the latest state
+            if self._ticks.empty():  # live: let this instant's detections arrive
                 await self._wait_detections(t_ms)
-                snapshot = self.vehicles
+            snapshot = self.core.states_at_tick(snapshot, self.vehicles, t_ms, self.clocks)
             now = time.monotonic()
             tick = self.core.prepare_tick(k, t_ms, snapshot, now, self.clocks)
             for ev in tick.events:

@@ -25,7 +25,7 @@ from gcs.airspeed import AirspeedEstimate, AirspeedEstimator
 from gcs.authority import authority_on_heartbeat, authority_on_new_boot
 from gcs.clock_sync import ClockSync
 from gcs.config import GcsConfig
-from gcs.detections import Detection, DetectionView, detection_due
+from gcs.detections import DUE_FRACTION, Detection, DetectionView, detection_due
 from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, may_command, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
@@ -351,6 +351,65 @@ class TrackerCore:
             if det_ms is not None and det_ms < t_ms and detection_due(det_ms, vs.detection_interval_ms, t_ms):
                 awaited.append(s)
         return awaited
+
+    def states_at_tick(
+        self,
+        at_trigger: Mapping[int, VehicleState],
+        latest: Mapping[int, VehicleState],
+        t_ms: int,
+        clocks: ClockSync | None = None,
+    ) -> dict[int, VehicleState]:
+        """The aircraft states tick k at ``t_ms`` (reference timeline) is planned from, given their
+        states when the tick was found (``at_trigger``) and now (``latest``, after the wait for the
+        tick's detections or a queue of ticks):
+
+        - an aircraft whose telemetry has not moved since the trigger: its latest state (with the
+          detections that came meanwhile: the tick waited for them);
+        - one that had not reported the tick's instant at the trigger (heard right after the tick's
+          first aircraft, or lagging): its latest, if that is still of the tick's period;
+        - one whose telemetry ran on (an emulator not held at the tick at which an aircraft enters
+          GUIDED, a busy daemon reading late): its state at the trigger, with the newest detection
+          since that belongs to the tick: taken no later than the tick's instant, or than that
+          state if later, plus the margin within which :meth:`detections_awaited` waits for a due
+          one (gcs.detections.detection_due: a fifth of the camera's interval).
+
+        y_k of eq. (5) is one instant: a later instant's state or detection is never put at k."""
+
+        def on_timeline(sysid: int, vehicle_ms: int | None) -> int | None:
+            if clocks is None or vehicle_ms is None:
+                return vehicle_ms
+            return clocks.to_reference(sysid, vehicle_ms)
+
+        period_ms = self.config.planner.sample_period_s * 1000.0
+        out = dict(at_trigger)
+        for s, now in latest.items():
+            then = at_trigger.get(s)
+            then_ms = None if then is None else on_timeline(s, telemetry_time_ms(then))
+            if then is None or then_ms is None or then_ms < t_ms:
+                now_ms = on_timeline(s, telemetry_time_ms(now))
+                if now_ms is None or now_ms < t_ms + period_ms:
+                    out[s] = now
+                continue
+            if telemetry_time_ms(now) == telemetry_time_ms(then):
+                out[s] = now
+                continue
+            interval = now.detection_interval_ms
+            limit = max(t_ms, then_ms) + (DUE_FRACTION * interval if interval else 0.0)
+            for n in range(len(now.recent_detections) - 1, -1, -1):
+                det = now.recent_detections[n]
+                if det is then.detection:
+                    break  # the ones before it arrived before the trigger
+                det_ms = on_timeline(s, det.time_boot_ms)
+                if det_ms is not None and det_ms <= limit:
+                    out[s] = dataclasses.replace(
+                        then,
+                        detection=det,
+                        recent_detections=now.recent_detections[: n + 1],
+                        detection_interval_ms=interval,
+                        camera_heard_s=now.camera_heard_s,
+                    )
+                    break
+        return out
 
     def may_command(self, sysid: int, vs: VehicleState | None, route_conflicted: bool) -> bool:
         """Whether a setpoint may go to aircraft ``sysid`` (latest state ``vs``) now (gcs.safety.

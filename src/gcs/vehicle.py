@@ -19,6 +19,7 @@ from mavlink_io import MavlinkMessage, dialect
 __all__ = [
     "CAMERA_COMPONENT",
     "REBOOT_JUMP_MS",
+    "RECENT_DETECTIONS",
     "Attitude",
     "GlobalPosition",
     "Heartbeat",
@@ -33,6 +34,8 @@ CAMERA_COMPONENT = dialect.MAV_COMP_ID_CAMERA
 REBOOT_JUMP_MS = 10_000
 #: a detection's arrival is placed at most this long after its aircraft's latest telemetry [ms].
 MAX_ARRIVAL_EXTRAPOLATION_MS = 1_000
+#: detections kept per aircraft, the latest included, for ticks planned late (1.6 s of a 5 Hz camera).
+RECENT_DETECTIONS = 8
 #: a detection arriving within this wall time of its aircraft's latest telemetry is taken as sampled
 #: at that telemetry's instant [ms] (arrival_time_ms).
 SAME_INSTANT_MS = 25
@@ -112,6 +115,9 @@ class VehicleState:
     home: Home | None = None
     camera_heard_s: float = -math.inf
     detection: Detection | None = None
+    #: the latest RECENT_DETECTIONS detections, oldest first (the last is ``detection``): a tick
+    #: planned after more arrived takes the one of its own instant (TrackerCore.states_at_tick)
+    recent_detections: tuple[Detection, ...] = ()
     #: vehicle time between its last two detections [ms] (the camera's period), None until known
     detection_interval_ms: int | None = None
     vfr_hud: VfrHud | None = None
@@ -182,7 +188,10 @@ def reduce(state: VehicleState, msg: MavlinkMessage, now_s: float) -> VehicleSta
             if state.detection is not None:
                 step = det.time_boot_ms - state.detection.time_boot_ms
                 interval = step if 0 < step <= REBOOT_JUMP_MS else interval
-            return dataclasses.replace(heard, detection=det, detection_interval_ms=interval)
+            recent = (*state.recent_detections[1 - RECENT_DETECTIONS :], det)
+            return dataclasses.replace(
+                heard, detection=det, recent_detections=recent, detection_interval_ms=interval
+            )
         return heard
     if component != 1:
         return heard

@@ -1,8 +1,8 @@
 """End to end as a user runs it: the ``autopilot-sim`` CLI in its own process with ``--boot-offsets``
 (aircraft 2 booted 37.2 s after aircraft 1: a negative offset against the reference) and no GPS time
 (``--unix-time-at-start 0``), so the daemon has only the telemetry pairing; lockstep as fast as
-possible. The offsets, the tick detection, the lockstep answers and the run log's t_s are checked
-against the emulator's truth log."""
+possible once both aircraft are GUIDED (5x before). The offsets, the tick detection, the lockstep
+answers and the run log's t_s are checked against the emulator's truth log."""
 
 from __future__ import annotations
 
@@ -66,7 +66,10 @@ async def test_cli_emulator_with_boot_offsets_and_no_gps_time(tmp_path: Path) ->
         await daemon.planner_ready.wait()
     emulator = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "autopilot_sim.cli", "--aircraft", "2", "--airframe", "kinematic",
-        "--lockstep", "--rtf", "max", "--duration", "60", "--aircraft-port", "0", "--target-port", "0",
+        # until both aircraft are GUIDED nothing holds the clock: paced at 5x, so that the engagement's
+        # wall-time round trips on a loaded host cost seconds of vehicle time, not tens
+        "--lockstep", "--rtf", "max", "--rtf-unheld", "5", "--duration", "60",
+        "--aircraft-port", "0", "--target-port", "0",
         "--gcs", f"127.0.0.1:{port}", "--truth-log", str(truth_log), "--lockstep-timeout", "2",
         "--log-level", "WARNING", "--boot-offsets", "37.2,0", "--unix-time-at-start", "0",
     )  # fmt: skip

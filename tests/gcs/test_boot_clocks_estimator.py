@@ -291,3 +291,26 @@ def test_batched_arrivals_keep_the_burst_order_of_the_first_pairs(offsets: tuple
                 known = sync.offsets()
                 assert all(known[s] == expected[s] for s in known), (n, known)
     assert sync.offsets() == expected
+
+
+@pytest.mark.parametrize("delayed_s", [0.008, 0.015, 0.05])
+def test_one_delayed_read_among_the_first_pairs_does_not_choose_the_direction(delayed_s: float) -> None:
+    """A receiver behind a sender faster than the wall (lockstep as fast as possible): every arrival
+    0.7 ms after the previous one, except that the busy daemon read aircraft 2's first datagram
+    ``delayed_s`` late. With two or three samples per direction, that one gap made the median of
+    the right direction look like a gap between instants and the other like one burst: the offset
+    then stayed one telemetry period (100 ms) off for the whole run (1 run in 25 under load). The
+    delayed pairs are corrected by the wall time between them until the clock's rate is known, and
+    outvoted after three instants: exact from then on, before the first control tick."""
+    clocks = [Clock(1, 37_200.0), Clock(2, 0.0)]
+    sync = ClockSync([1, 2])
+    wall = 0.0
+    for n in range(600):  # 60 s at 10 Hz
+        for c in clocks:
+            for m in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+                first_of_2 = n == 0 and c.sysid == 2 and m == "ATTITUDE"
+                wall += delayed_s if first_of_2 else 0.0007
+                sync.observe_telemetry(c.sysid, c.read_ms(0.1 * n), wall)
+                if n >= 3:
+                    assert sync.offsets() == {1: 0, 2: -37_200}, (n, sync.offsets())
+    assert sync.offsets() == {1: 0, 2: -37_200}

@@ -474,3 +474,103 @@ def test_detections_awaited(det_ms: int | None, interval_ms: int | None, awaited
     assert c.detections_awaited({2: vs}, T_MS) == ([2] if awaited else [])
     # on a clock whose offset is unknown, nothing can be placed on the timeline: nothing awaited
     assert c.detections_awaited({2: vs}, T_MS, OneClockKnown()) == []  # type: ignore[arg-type]
+
+
+class AircraftTwoAhead:
+    """A ClockSync stand-in: aircraft 2's clock reads 37.2 s more than the reference."""
+
+    def to_reference(self, sysid: int, vehicle_ms: int | None) -> int | None:
+        return None if vehicle_ms is None else vehicle_ms - (37_200 if sysid == 2 else 0)
+
+
+def _on_clock(vs: VehicleState, offset_ms: int) -> VehicleState:
+    """``vs`` with every time on a clock ``offset_ms`` ahead of the reference."""
+    assert vs.attitude is not None
+    assert vs.position is not None
+    assert vs.detection is not None
+    det = dataclasses.replace(vs.detection, time_boot_ms=vs.detection.time_boot_ms + offset_ms)
+    return dataclasses.replace(
+        vs,
+        attitude=dataclasses.replace(vs.attitude, time_boot_ms=vs.attitude.time_boot_ms + offset_ms),
+        position=dataclasses.replace(vs.position, time_boot_ms=vs.position.time_boot_ms + offset_ms),
+        detection=det,
+        recent_detections=(det,),
+    )
+
+
+def later(vs: VehicleState, dt_ms: int, dets_ms: tuple[int, ...], offset_ms: int) -> VehicleState:
+    """``vs`` ``dt_ms`` later: its telemetry moved on, and detections taken at ``dets_ms`` (reference
+    timeline) came in."""
+    assert vs.attitude is not None
+    assert vs.position is not None
+    att = dataclasses.replace(vs.attitude, roll_rad=vs.attitude.roll_rad + 0.3,
+                              time_boot_ms=vs.attitude.time_boot_ms + dt_ms, received_s=NOW + 0.05)
+    pos = dataclasses.replace(vs.position, lat_deg=vs.position.lat_deg + 1e-4,
+                              time_boot_ms=vs.position.time_boot_ms + dt_ms, received_s=NOW + 0.05)
+    recent = (*vs.recent_detections, *(detection(vs.sysid, t + offset_ms) for t in dets_ms))
+    return dataclasses.replace(
+        vs, attitude=att, position=pos, detection=recent[-1], recent_detections=recent,
+        last_heard_s=NOW + 0.05, camera_heard_s=NOW + 0.05 if dets_ms else vs.camera_heard_s,
+        detection_interval_ms=100 if dets_ms else vs.detection_interval_ms,
+    )
+
+
+STATES_AT_TICK = [
+    # (case, detections arriving after the trigger [ms, reference], the one taken (index) or None)
+    ("nothing new from the camera: the trigger's state", (), None),
+    ("the tick's detection came during the wait: taken", (T_MS,), 0),
+    ("a late one from before the instant: taken", (T_MS - 50,), 0),
+    ("within the awaited margin (a fifth of the 100 ms interval)", (T_MS + 20,), 0),
+    ("a later instant's only: not at time k", (T_MS + 100,), None),
+    ("read late: the tick's, then three more; the tick's is taken",
+     (T_MS, T_MS + 100, T_MS + 200, T_MS + 300), 0),
+]
+
+
+@pytest.mark.parametrize("offset_ms", [0, 37_200], ids=["one clock", "aircraft 2 ahead 37.2 s"])
+@pytest.mark.parametrize(("dets_ms", "taken"), [c[1:] for c in STATES_AT_TICK],
+                         ids=[c[0] for c in STATES_AT_TICK])
+def test_states_at_tick_keep_the_instants_telemetry(dets_ms: tuple[int, ...], taken: int | None,
+                                                     offset_ms: int) -> None:
+    """Telemetry is the trigger's (the tick's instant) even when 300 ms more of it arrived (an
+    emulator not held at the tick, a busy daemon); of the detections that came since, the newest
+    taken no later than the tick (plus the awaited margin) is used, its time mapped from aircraft
+    2's own clock."""
+    clocks = AircraftTwoAhead() if offset_ms else None
+    shift = {1: 0, 2: offset_ms}
+    at_trigger = {s: _on_clock(vehicle(s, det_age_ms=200), shift[s]) for s in (1, 2)}
+    latest = {s: later(at_trigger[s], 300, dets_ms, shift[s]) for s in (1, 2)}
+    states = core().states_at_tick(at_trigger, latest, T_MS, clocks)  # type: ignore[arg-type]
+    assert set(states) == {1, 2}
+    for s in (1, 2):
+        assert states[s].attitude == at_trigger[s].attitude
+        assert states[s].position == at_trigger[s].position
+        assert states[s].heartbeat == at_trigger[s].heartbeat
+        if taken is None:
+            assert states[s] == at_trigger[s]
+        else:
+            det = latest[s].recent_detections[1 + taken]
+            assert states[s].detection == det
+            assert states[s].recent_detections == latest[s].recent_detections[: 2 + taken]
+            assert states[s].detection_interval_ms == 100
+            assert states[s].camera_heard_s == latest[s].camera_heard_s
+
+
+def test_states_at_tick_take_the_latest_when_the_telemetry_did_not_move() -> None:
+    """Live, nothing ran on: the latest states, whatever came meanwhile (a detection stamped 60 ms
+    after the telemetry by its arrival, a heartbeat); an aircraft not at the tick's instant when the
+    tick was found (heard right after the first one) is taken from its latest if that is of the
+    tick's period, and left as it was when it is already a later period's (a queue of ticks)."""
+    at_trigger = {1: vehicle(1, det_age_ms=200), 2: vehicle(2, age_ms=900, det_age_ms=1000)}
+    hb = dataclasses.replace(at_trigger[1].heartbeat, custom_mode=LOITER)  # type: ignore[arg-type]
+    det = detection(1, T_MS + 60)
+    latest = {
+        1: dataclasses.replace(at_trigger[1], detection=det, recent_detections=(det,), heartbeat=hb),
+        2: vehicle(2, age_ms=-10),  # its telemetry of the tick's instant (10 ms after it)
+    }
+    states = core().states_at_tick(at_trigger, latest, T_MS)
+    assert states == latest
+    ahead = {1: latest[1], 2: vehicle(2, age_ms=-1000)}  # aircraft 2 already at the next tick
+    assert core().states_at_tick(at_trigger, ahead, T_MS) == {1: latest[1], 2: at_trigger[2]}
+    absent = {1: at_trigger[1]}  # aircraft 2 first heard after the trigger
+    assert core().states_at_tick(absent, latest, T_MS) == latest

@@ -14,7 +14,16 @@ from typing import Any
 import pytest
 
 from gcs.detections import Detection
-from gcs.vehicle import Attitude, GlobalPosition, Heartbeat, Home, VehicleState, VfrHud, reduce
+from gcs.vehicle import (
+    RECENT_DETECTIONS,
+    Attitude,
+    GlobalPosition,
+    Heartbeat,
+    Home,
+    VehicleState,
+    VfrHud,
+    reduce,
+)
 from mavlink_io import MavlinkCodec, MavlinkMessage, dialect
 
 NAN = math.nan
@@ -71,7 +80,13 @@ POS = GlobalPosition(35.7185, -120.7623, 290.0, 40.0, 1.5, -2.5, 0.1, 40_000, 99
 FLYING = VehicleState(1, last_heard_s=99.99, attitude=ATT, position=POS)
 #: ... and a detection stamped 39 800 ms (its camera's previous one)
 DET = Detection(1, 35.719, -120.762, 250.0, 39_800, 50.0)
-TRACKING = dataclasses.replace(FLYING, camera_heard_s=99.99, detection=DET)
+TRACKING = dataclasses.replace(FLYING, camera_heard_s=99.99, detection=DET, recent_detections=(DET,))
+#: ... with RECENT_DETECTIONS of them, 200 ms apart up to 39 800 ms
+FULL = dataclasses.replace(TRACKING, recent_detections=tuple(
+    dataclasses.replace(DET, time_boot_ms=39_800 - 200 * n) for n in range(RECENT_DETECTIONS - 1, -1, -1)))
+#: the detection the geo status below gives at 40 000 ms (and one without altitude or range)
+DET_NOW = Detection(1, 35.719, -120.762, 250.0, 40_000, 50.0)
+DET_HIGH = Detection(1, 35.719, -120.762, NAN, 40_000, NAN)
 
 
 def heard(state: VehicleState, **changes: Any) -> VehicleState:
@@ -139,12 +154,16 @@ CASES = [
     # -- CAMERA_TRACKING_GEO_STATUS (camera component) -------------------------------------------
     # 10 ms after the telemetry: sampled at its instant, 40 000 ms; the previous one at 39 800
     ("detection at the telemetry's instant", TRACKING, geo_status(), CAMERA,
-     heard(TRACKING, camera_heard_s=NOW, detection=Detection(1, 35.719, -120.762, 250.0, 40_000, 50.0),
+     heard(TRACKING, camera_heard_s=NOW, detection=DET_NOW, recent_detections=(DET, DET_NOW),
+           detection_interval_ms=200)),
+    ("the latest detections kept: the oldest of a full history dropped", FULL, geo_status(), CAMERA,
+     heard(FULL, camera_heard_s=NOW, detection=DET_NOW,
+           recent_detections=(*FULL.recent_detections[1:], DET_NOW),
            detection_interval_ms=200)),
     ("first detection: no interval yet", FLYING, geo_status(), CAMERA,
-     heard(FLYING, camera_heard_s=NOW, detection=Detection(1, 35.719, -120.762, 250.0, 40_000, 50.0))),
+     heard(FLYING, camera_heard_s=NOW, detection=DET_NOW, recent_detections=(DET_NOW,))),
     ("detection altitude beyond 20 km is unknown, range NaN", FLYING, geo_status(alt=30_000.0, dist=NAN),
-     CAMERA, heard(FLYING, camera_heard_s=NOW, detection=Detection(1, 35.719, -120.762, NAN, 40_000, NAN))),
+     CAMERA, heard(FLYING, camera_heard_s=NOW, detection=DET_HIGH, recent_detections=(DET_HIGH,))),
     ("detection before any telemetry", EMPTY, geo_status(), CAMERA,
      rejected(EMPTY, "detection before any telemetry of its aircraft", camera_heard_s=NOW)),
     ("camera not tracking: heard, not rejected", TRACKING, geo_status(flags=0), CAMERA,
