@@ -237,12 +237,21 @@ class Rig:
     #: the in-process emulator shares the event loop with the daemon: uncapped, its free-run bursts
     #: (warm-up loiter, nobody holds the clock) overflow the daemon's UDP receive buffer.
     real_time_factor: float | None = 12.0
+    #: ... and 5x until the daemon holds the clock (warm-up, engagement): the engagement's wall-time
+    #: round trips (mode commands, their retries) then cost vehicle seconds in proportion, so a loaded
+    #: host engages at nearly the same vehicle time (at 12x, 13-19 s under three CPU burners).
+    unheld_real_time_factor: float | None = 5.0
     wall_limit_s: float = 60.0
     router: Router | None = None
 
     emu: Emulator | None = None
     daemon: Daemon | None = None
     relay_obj: LossyRelay | None = None
+
+    def _unheld_pace(self) -> float | None:
+        """The real-time factor until the daemon holds the clock: never faster than the held one."""
+        cap, rtf = self.unheld_real_time_factor, self.real_time_factor
+        return rtf if cap is None else cap if rtf is None else min(cap, rtf)
 
     def vehicle_time_s(self) -> float:
         return 0.0 if self.emu is None else self.emu.world.time_s
@@ -288,6 +297,7 @@ class Rig:
                 "lockstep": True,
                 "lockstep_timeout_s": self.lockstep_timeout_s,
                 "real_time_factor": self.real_time_factor,
+                "unheld_real_time_factor": self._unheld_pace(),
                 "duration_s": self.duration_s,
                 "truth_log": self.tmp_path / "truth.jsonl",
                 "network": NetworkConfig(LOOPBACK, 0, 0, gcs_address),
