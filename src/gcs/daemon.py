@@ -493,8 +493,9 @@ class Daemon:
             return
         self._detection_arrived.set()
 
-    def _on_message(self, msg: MavlinkMessage) -> None:
-        now = time.monotonic()
+    def _on_message(self, msg: MavlinkMessage, now: float) -> None:
+        """One message, whose datagram reached the socket at ``now`` (time.monotonic: the kernel's
+        stamp, so a busy daemon that reads late still times telemetry and detections as they came)."""
         sysid = msg.get_srcSystem()
         if sysid == self.config.engagement.target_sysid:
             self.target_heard_s = now

@@ -80,7 +80,8 @@ class MavlinkLink:
         endpoints: bound transports (UDP or memory); the first is the default for ``connect`` peers.
         codec: the GCS identity (255/190), with signing when configured.
         known_systems: system ids accepted (aircraft and target); others are ignored.
-        on_message: called for every accepted message (after routing).
+        on_message: called for every accepted message (after routing), with the time its datagram
+            reached the socket (time.monotonic's clock; mavlink_io.Datagram.received_s).
         connect_peers: (endpoint index, address) pairs to send to before anything is heard from them.
         on_packet: recorder hook, called with ("in" | "out", raw packet bytes).
         route_table: the route authority (default: no pins, sources hold routes for 3 s of silence).
@@ -92,7 +93,7 @@ class MavlinkLink:
         endpoints: list[DatagramTransport],
         codec: MavlinkCodec,
         known_systems: Iterable[int],
-        on_message: Callable[[MavlinkMessage], None],
+        on_message: Callable[[MavlinkMessage, float], None],
         *,
         connect_peers: Iterable[tuple[int, Address]] = (),
         on_packet: PacketHook | None = None,
@@ -123,7 +124,7 @@ class MavlinkLink:
                 datagram = await transport.receive()
             except TransportClosedError:
                 return
-            self.handle_datagram(endpoint, datagram.data, datagram.source)
+            self.handle_datagram(endpoint, datagram.data, datagram.source, datagram.received_s)
 
     @property
     def routes(self) -> dict[int, Route]:
@@ -140,10 +141,13 @@ class MavlinkLink:
         """The (endpoint index, address) pairs configured with ``connect``."""
         return list(self._connect_peers)
 
-    def handle_datagram(self, endpoint: int, data: bytes, source: Address) -> None:
-        """Decode one datagram (never raises on its content) and dispatch the messages its route
-        authority allows."""
+    def handle_datagram(
+        self, endpoint: int, data: bytes, source: Address, received_s: float | None = None
+    ) -> None:
+        """Decode one datagram that reached the socket at ``received_s`` (None: now) (never raises
+        on its content) and dispatch the messages its route authority allows."""
         now = self._clock()
+        arrived = now if received_s is None else received_s
         origin = (endpoint, source)
         self.route_table.heard(origin, now)
         for msg in self.codec.parse(data, peer=origin):
@@ -165,7 +169,7 @@ class MavlinkLink:
             if msg.get_type() == "COMMAND_ACK":
                 self._resolve_ack(sysid, msg)
             try:
-                self._on_message(msg)
+                self._on_message(msg, arrived)
             except Exception:  # a bug in a handler must not kill the receiver on hostile input
                 log.exception("error handling %s from system %d", msg.get_type(), sysid)
 

@@ -55,7 +55,7 @@ async def test_command_retries_with_confirmation_then_times_out() -> None:
     net = MemoryNetwork()
     gcs_t, vehicle_t = net.open(("127.0.0.1", 0)), net.open(("127.0.0.1", 0))
     link = MavlinkLink(
-        [gcs_t], MavlinkCodec(255, 190), [1], lambda m: None, connect_peers=[(0, vehicle_t.local_address)]
+        [gcs_t], MavlinkCodec(255, 190), [1], lambda m, t: None, connect_peers=[(0, vehicle_t.local_address)]
     )
     with pytest.raises(CommandTimeoutError):
         await link.command_long(1, dialect.MAV_CMD_DO_SET_MODE, (1, 15), timeout_s=0.01, retries=2)
@@ -72,7 +72,7 @@ async def test_command_ack_resolves_the_pending_command() -> None:
     net = MemoryNetwork()
     gcs_t, vehicle_t = net.open(("127.0.0.1", 0)), net.open(("127.0.0.1", 0))
     link = MavlinkLink(
-        [gcs_t], MavlinkCodec(255, 190), [1], lambda m: None, connect_peers=[(0, vehicle_t.local_address)]
+        [gcs_t], MavlinkCodec(255, 190), [1], lambda m, t: None, connect_peers=[(0, vehicle_t.local_address)]
     )
     rx = asyncio.create_task(link.receive_forever(0))
     vehicle_codec = MavlinkCodec(1, 1)
@@ -95,7 +95,7 @@ def test_tlog_is_readable_by_mavutil(tmp_path: Path) -> None:
     tlog = TlogWriter(path)
     codec = MavlinkCodec(255, 190)
     vehicle = MavlinkCodec(1, 1)
-    hb = MavlinkLink([], codec, [], lambda m: None).gcs_heartbeat()
+    hb = MavlinkLink([], codec, [], lambda m, t: None).gcs_heartbeat()
     tlog.write("out", codec.pack(hb))
     tlog.write("in", vehicle.pack(dialect.MAVLink_attitude_message(1000, 0.1, 0.0, 0.2, 0, 0, 0)))
     tlog.write("out", codec.pack(attitude_setpoint(ARDUPILOT, 1, 0.2, 1000, SetpointConfig())))
@@ -106,3 +106,35 @@ def test_tlog_is_readable_by_mavutil(tmp_path: Path) -> None:
         kinds.append((msg.get_type(), msg.get_srcSystem()))
         assert abs(msg._timestamp - time.time()) < 60
     assert kinds == [("HEARTBEAT", 255), ("ATTITUDE", 1), ("SET_ATTITUDE_TARGET", 255)]
+
+
+async def test_messages_carry_their_datagrams_arrival_through_the_link() -> None:
+    """The daemon's link hands each message over with the time its datagram reached the socket (the
+    kernel's stamp), not the time a busy event loop got to read it."""
+    from mavlink_io import UdpTransport
+
+    gcs_t = await UdpTransport.open(("127.0.0.1", 0))
+    vehicle_t = await UdpTransport.open(("127.0.0.1", 0))
+    got: list[tuple[str, float]] = []
+    heard = asyncio.Event()
+
+    def on_message(msg: object, arrived: float) -> None:
+        got.append((msg.get_type(), arrived))  # type: ignore[attr-defined]
+        heard.set()
+
+    link = MavlinkLink([gcs_t], MavlinkCodec(255, 190), [1], on_message)
+    rx = asyncio.create_task(link.receive_forever(0))
+    try:
+        await asyncio.sleep(0)
+        sent = time.monotonic()
+        vehicle_t.send_to(MavlinkCodec(1, 1).pack(dialect.MAVLink_attitude_message(1000, 0, 0, 0, 0, 0, 0)),
+                          gcs_t.local_address)
+        time.sleep(0.2)  # noqa: ASYNC251  (a busy daemon: the loop does not read meanwhile)
+        await asyncio.wait_for(heard.wait(), 2.0)
+        ((kind, arrived),) = got
+        assert kind == "ATTITUDE"
+        assert sent - 0.002 <= arrived < sent + 0.05
+    finally:
+        link.close()
+        vehicle_t.close()
+        await rx

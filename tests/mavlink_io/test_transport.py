@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 
 import pytest
@@ -46,6 +47,36 @@ async def test_round_trip_and_source_address(opener: Opener) -> None:
     assert got.source == a.local_address
     b.send_to(b"back", got.source)
     assert (await asyncio.wait_for(a.receive(), 2.0)).data == b"back"
+
+
+async def test_a_datagram_carries_when_it_arrived(opener: Opener) -> None:
+    a, b = await opener(), await opener()
+    before = time.monotonic()
+    a.send_to(b"x", b.local_address)
+    got = await asyncio.wait_for(b.receive(), 2.0)
+    assert before - 0.002 <= got.received_s <= time.monotonic()
+
+
+async def test_udp_stamps_the_kernels_arrival_not_the_late_read() -> None:
+    """A receiver busy for 0.2 s (the event loop blocked) reads the datagram late; its stamp is
+    still the kernel's, taken when it reached the socket during the send."""
+    a, b = await UdpTransport.open(("127.0.0.1", 0)), await UdpTransport.open(("127.0.0.1", 0))
+    try:
+        assert b.receive_stamps
+        sent = []
+        for i in range(3):
+            sent.append(time.monotonic())
+            a.send_to(bytes([i]), b.local_address)
+            time.sleep(0.1)  # noqa: ASYNC251  (blocks the loop on purpose: nothing is read meanwhile)
+        got = [await asyncio.wait_for(b.receive(), 2.0) for _ in range(3)]
+        read = time.monotonic()
+        assert [g.data for g in got] == [b"\x00", b"\x01", b"\x02"]
+        for g, t in zip(got, sent, strict=True):
+            assert t - 0.002 <= g.received_s < t + 0.05
+        assert read - got[0].received_s >= 0.29
+    finally:
+        a.close()
+        b.close()
 
 
 async def test_receive_raises_after_close(opener: Opener) -> None:

@@ -107,7 +107,7 @@ class SitlLink:
                 dgram = await self.transport.receive()
             except TransportClosedError:
                 return
-            now = time.monotonic()
+            now = dgram.received_s  # when it reached the socket (the kernel's stamp)
             for msg in self.codec.parse(dgram.data, dgram.source):
                 if msg.get_srcSystem() != self.target_sysid:
                     continue
