@@ -146,6 +146,14 @@ def telemetry_time_ms(vs: VehicleState) -> int | None:
     return min(vs.attitude.time_boot_ms, vs.position.time_boot_ms)
 
 
+def _telemetry_times(vs: VehicleState) -> tuple[int | None, int | None]:
+    """The times of the ATTITUDE and GLOBAL_POSITION_INT the state holds (either moving is news)."""
+    return (
+        None if vs.attitude is None else vs.attitude.time_boot_ms,
+        None if vs.position is None else vs.position.time_boot_ms,
+    )
+
+
 class Phase(enum.Enum):
     #: not engaged; engages when the conditions hold (auto) or on an operator command.
     IDLE = "idle"
@@ -363,7 +371,8 @@ class TrackerCore:
         states when the tick was found (``at_trigger``) and now (``latest``, after the wait for the
         tick's detections or a queue of ticks):
 
-        - an aircraft whose telemetry has not moved since the trigger: its latest state (with the
+        - an aircraft whose telemetry (ATTITUDE and GLOBAL_POSITION_INT) has not moved since the
+          trigger: its latest state (with the
           detections that came meanwhile: the tick waited for them);
         - one that had not reported the tick's instant at the trigger (heard right after the tick's
           first aircraft, or lagging): its latest, if that is still of the tick's period;
@@ -390,7 +399,7 @@ class TrackerCore:
                 if now_ms is None or now_ms < t_ms + period_ms:
                     out[s] = now
                 continue
-            if telemetry_time_ms(now) == telemetry_time_ms(then):
+            if _telemetry_times(now) == _telemetry_times(then):
                 out[s] = now
                 continue
             interval = now.detection_interval_ms

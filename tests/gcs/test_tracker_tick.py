@@ -574,3 +574,15 @@ def test_states_at_tick_take_the_latest_when_the_telemetry_did_not_move() -> Non
     assert core().states_at_tick(at_trigger, ahead, T_MS) == {1: latest[1], 2: at_trigger[2]}
     absent = {1: at_trigger[1]}  # aircraft 2 first heard after the trigger
     assert core().states_at_tick(absent, latest, T_MS) == latest
+    # the next instant's ATTITUDE came (its GLOBAL_POSITION_INT not yet): the trigger's state, whose
+    # attitude is of the tick's instant, with the detection that came
+    assert at_trigger[1].attitude is not None
+    att = dataclasses.replace(at_trigger[1].attitude, roll_rad=0.5, time_boot_ms=T_MS + 100)
+    own = detection(1, T_MS)
+    half = {
+        1: dataclasses.replace(latest[1], attitude=att, detection=own, recent_detections=(own,)),
+        2: latest[2],
+    }
+    moved = core().states_at_tick(at_trigger, half, T_MS)
+    assert moved[1].attitude == at_trigger[1].attitude
+    assert moved[1].detection is own
