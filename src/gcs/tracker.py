@@ -146,6 +146,14 @@ def telemetry_time_ms(vs: VehicleState) -> int | None:
     return min(vs.attitude.time_boot_ms, vs.position.time_boot_ms)
 
 
+def _on_timeline(clocks: ClockSync | None, sysid: int, vehicle_ms: int | None) -> int | None:
+    """A time of ``sysid``'s clock on the reference timeline (None: unknown); ``clocks`` None is one
+    shared clock."""
+    if clocks is None or vehicle_ms is None:
+        return vehicle_ms
+    return clocks.to_reference(sysid, vehicle_ms)
+
+
 def _telemetry_times(vs: VehicleState) -> tuple[int | None, int | None]:
     """The times of the ATTITUDE and GLOBAL_POSITION_INT the state holds (either moving is news)."""
     return (
@@ -355,7 +363,7 @@ class TrackerCore:
             det = vs.detection
             if det is None:
                 continue
-            det_ms = det.time_boot_ms if clocks is None else clocks.to_reference(s, det.time_boot_ms)
+            det_ms = _on_timeline(clocks, s, det.time_boot_ms)
             if det_ms is not None and det_ms < t_ms and detection_due(det_ms, vs.detection_interval_ms, t_ms):
                 awaited.append(s)
         return awaited
@@ -372,8 +380,8 @@ class TrackerCore:
         tick's detections or a queue of ticks):
 
         - an aircraft whose telemetry (ATTITUDE and GLOBAL_POSITION_INT) has not moved since the
-          trigger: its latest state (with the
-          detections that came meanwhile: the tick waited for them);
+          trigger: its latest state (with the detections that came meanwhile: the tick waited for
+          them);
         - one that had not reported the tick's instant at the trigger (heard right after the tick's
           first aircraft, or lagging): its latest, if that is still of the tick's period;
         - one whose telemetry ran on (an emulator not held at the tick at which an aircraft enters
@@ -385,9 +393,7 @@ class TrackerCore:
         y_k of eq. (5) is one instant: a later instant's state or detection is never put at k."""
 
         def on_timeline(sysid: int, vehicle_ms: int | None) -> int | None:
-            if clocks is None or vehicle_ms is None:
-                return vehicle_ms
-            return clocks.to_reference(sysid, vehicle_ms)
+            return _on_timeline(clocks, sysid, vehicle_ms)
 
         period_ms = self.config.planner.sample_period_s * 1000.0
         out = dict(at_trigger)
@@ -720,9 +726,7 @@ class TrackerCore:
             return tick
 
         def on_timeline(sysid: int, vehicle_ms: int | None) -> int | None:
-            if clocks is None or vehicle_ms is None:
-                return vehicle_ms
-            return clocks.to_reference(sysid, vehicle_ms)
+            return _on_timeline(clocks, sysid, vehicle_ms)
 
         ready = {s: self.ready(vehicles.get(s), now_s) for s in self.sysids}
         max_age_ms = self.config.safety.max_state_age_s * 1000.0

@@ -199,6 +199,17 @@ def _enable_receive_stamps(sock: socket.socket) -> tuple[int, str, float, int] |
     return None
 
 
+def _kernel_stamp_s(
+    ancillary: list[tuple[int, int, bytes]], stamps: tuple[int, str, float, int]
+) -> float | None:
+    """The kernel's receive stamp among a datagram's control messages [s, real-time clock], or None."""
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == stamps[0] and len(payload) >= stamps[3]:
+            whole, fraction = struct.unpack_from(stamps[1], payload)
+            return float(whole + fraction * stamps[2])
+    return None
+
+
 #: one socket with receive stamps kept open for the life of the process (see _arrival_stamps_on)
 _keeper: socket.socket | None = None
 _keeper_ready = False
@@ -239,11 +250,9 @@ async def _arrival_stamps_on() -> bool:
         with contextlib.suppress(BlockingIOError, InterruptedError):
             while True:  # every probe sent so far; the last one tells
                 _, ancillary, _, _ = _keeper.recvmsg(64, socket.CMSG_SPACE(stamps[3]))
-                for level, kind, payload in ancillary:
-                    if level == socket.SOL_SOCKET and kind == stamps[0] and len(payload) >= stamps[3]:
-                        whole, fraction = struct.unpack_from(stamps[1], payload)
-                        if whole + fraction * stamps[2] < sent + 0.004 <= time.time():
-                            _keeper_ready = True
+                stamp = _kernel_stamp_s(ancillary, stamps)
+                if stamp is not None and stamp < sent + 0.004 <= time.time():
+                    _keeper_ready = True
         if _keeper_ready:
             return True
     return False
@@ -371,13 +380,9 @@ class UdpTransport:
                 self.stats.send_errors += 1
                 continue
             received = mono_now
-            if stamps is not None:
-                for level, kind, payload in ancillary:
-                    if level == socket.SOL_SOCKET and kind == stamps[0] and len(payload) >= stamps[3]:
-                        whole, fraction = struct.unpack_from(stamps[1], payload)
-                        age = real_now - (whole + fraction * stamps[2])
-                        if -_CLOCK_PAIR_S <= age <= _MAX_STAMP_AGE_S:  # else the clock was stepped
-                            received = mono_now - max(age, 0.0)
+            stamp = None if stamps is None else _kernel_stamp_s(ancillary, stamps)
+            if stamp is not None and -_CLOCK_PAIR_S <= real_now - stamp <= _MAX_STAMP_AGE_S:
+                received = mono_now - max(real_now - stamp, 0.0)  # (else the clock was stepped)
             self._inbox.put(Datagram(data, (str(addr[0]), int(addr[1])), received))
 
     async def receive(self) -> Datagram:
