@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import time
 from collections import deque
@@ -187,14 +188,30 @@ class Emulator:
     _switching: frozenset[int] = frozenset()
 
     def _deliver(self, index: int, msg: MavlinkMessage) -> None:
-        for link_index, comp, m in self.world.deliver(index, msg):
-            self._links[link_index].send(comp, m)
+        self._send(self.world.deliver(index, msg))
         self._wake.set()
 
     def _send(self, outputs: list[WorldOutput]) -> None:
+        """Send the messages of one instant: all packed first, then sent back to back with the
+        garbage collector held off, so that they leave within microseconds of each other.
+
+        A receiver times a detection, which carries no time, by its arrival after the telemetry of
+        the same instant (``gcs.vehicle.arrival_time_ms``). Packing between the sends allocated, and
+        a collection that an allocation set off (tens of ms in a large process) put a detection's
+        departure that much after its telemetry's.
+        """
+        if not outputs:
+            return
         links = self._links
-        for link_index, comp, m in outputs:
-            links[link_index].send(comp, m)
+        packed = [(link, link.pack(comp, m)) for i, comp, m in outputs if (link := links[i]).has_destinations]
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            for link, data in packed:
+                link.send_packed(data)
+        finally:
+            if collecting:
+                gc.enable()
 
     async def _clock_loop(self) -> None:
         try:

@@ -41,11 +41,21 @@ class EmulatorLink:
                 dests.append(a)
         self._destinations = dests
 
-    def send(self, component: int, message: MavlinkMessage) -> None:
-        if not self._destinations:
-            return
-        data = self.codec.pack(message, source_component=component)
+    @property
+    def has_destinations(self) -> bool:
+        return bool(self._destinations)
+
+    def pack(self, component: int, message: MavlinkMessage) -> bytes:
+        """``message`` serialised as sent by ``component`` of this endpoint's system."""
+        return self.codec.pack(message, source_component=component)
+
+    def send_packed(self, data: bytes) -> None:
+        """Send one packed message (one datagram, as ArduPlane sends them) to every destination."""
         for d in self._destinations:
             self.transport.send_to(data, d)
+
+    def send(self, component: int, message: MavlinkMessage) -> None:
+        if self._destinations:
+            self.send_packed(self.pack(component, message))
 
 

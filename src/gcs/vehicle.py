@@ -152,19 +152,21 @@ def _reject(state: VehicleState, reason: str) -> VehicleState:
 
 def arrival_time_ms(state: VehicleState, now_s: float) -> int | None:
     """``now_s`` (wall) on the aircraft's clock: its latest telemetry time plus the wall time since
-    that telemetry arrived (at most MAX_ARRIVAL_EXTRAPOLATION_MS), or that telemetry's time itself
-    when less than SAME_INSTANT_MS has passed: a camera that samples with the telemetry (the bundled
-    emulator: one world step, sent right after GLOBAL_POSITION_INT) is then stamped exactly even
-    when the receiver reads the burst late, and a free-running one (a companion computer, the SITL
-    payload) within 25 ms (19 cm of a 7.5 m/s target). Beyond that, exact for a vehicle clock
-    running at wall rate; with a faster one (lockstep, SITL speed-up) the error stays below one
-    telemetry period, the bound of the latest-telemetry stamp this replaces, which made every
-    detection arriving between two telemetry messages look up to a period older than it is (and the
-    tick wait for one that was not due)."""
+    that telemetry arrived (the later of ATTITUDE and GLOBAL_POSITION_INT when both have that time;
+    at most MAX_ARRIVAL_EXTRAPOLATION_MS), or that telemetry's time itself when less than
+    SAME_INSTANT_MS has passed: a camera that samples with the telemetry (the bundled emulator: one
+    world step, its messages sent back to back, the detection right after GLOBAL_POSITION_INT) is
+    then stamped exactly even when the receiver reads the burst late, and a free-running one (a
+    companion computer, the SITL payload) within 25 ms (19 cm of a 7.5 m/s target). Beyond that,
+    exact for a vehicle clock running at wall rate; with a faster one (lockstep, SITL speed-up) the
+    error stays below one telemetry period, the bound of the latest-telemetry stamp this replaces,
+    which made every detection arriving between two telemetry messages look up to a period older
+    than it is (and the tick wait for one that was not due)."""
     fields = [f for f in (state.attitude, state.position) if f is not None]
     if not fields:
         return None
-    latest = max(fields, key=lambda f: f.time_boot_ms)
+    # of an instant's ATTITUDE and GLOBAL_POSITION_INT, the one that arrived last
+    latest = max(fields, key=lambda f: (f.time_boot_ms, f.received_s))
     elapsed_ms = min(max(0.0, (now_s - latest.received_s) * 1000.0), MAX_ARRIVAL_EXTRAPOLATION_MS)
     return latest.time_boot_ms + (0 if elapsed_ms < SAME_INSTANT_MS else round(elapsed_ms))
 

@@ -4,6 +4,7 @@ GUIDED + SET_ATTITUDE_TARGET, answering whoever writes, signing, and garbage dat
 from __future__ import annotations
 
 import asyncio
+import gc
 import itertools
 import math
 import os
@@ -16,7 +17,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from autopilot_sim.modes import quaternion_from_euler
 from autopilot_sim.world import Emulator, EmulatorConfig
-from mavlink_io import signing_key_from_passphrase
+from gcs.vehicle import SAME_INSTANT_MS
+from mavlink_io import UdpTransport, signing_key_from_passphrase
 
 
 def kinematic(**kw: object) -> EmulatorConfig:
@@ -174,3 +176,43 @@ async def test_garbage_and_hostile_datagrams_do_not_stop_the_emulator() -> None:
             assert all(s.endpoint.stats.handler_errors == 0 for s in emu.world.slots)
     finally:
         peer.close()
+
+
+async def test_an_instants_position_and_detection_leave_together_through_collector_pauses() -> None:
+    """A detection carries no time: the daemon takes it as sampled at its aircraft's telemetry
+    instant when it reaches the socket within SAME_INSTANT_MS of that telemetry. So the emulator
+    packs an instant's messages before sending any and keeps the garbage collector from running
+    between the sends. Here every collection lasts 40 ms (a gc callback that sleeps; in a large
+    process a full collection takes tens of ms) and collections run often; still each detection
+    reaches the GCS socket (timed by the kernel) within SAME_INSTANT_MS of its aircraft's
+    GLOBAL_POSITION_INT of the same instant."""
+    gcs = await UdpTransport.open(("127.0.0.1", 0))
+    assert gcs.receive_stamps
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+
+    def slow_collection(phase: str, info: dict[str, int]) -> None:
+        if phase == "stop":
+            time.sleep(0.04)
+
+    thresholds = gc.get_threshold()
+    gc.set_threshold(20, 10, 10)
+    gc.callbacks.append(slow_collection)
+    position_at: dict[int, float] = {}
+    gaps: list[float] = []
+    try:
+        cfg = ephemeral(kinematic(real_time_factor=None, camera_rate_hz=10.0), gcs.local_address[1])
+        async with Emulator(cfg), asyncio.timeout(60.0):
+            while len(gaps) < 20:
+                dgram = await gcs.receive()
+                for m in parser.parse_buffer(dgram.data) or []:
+                    if m.get_type() == "GLOBAL_POSITION_INT":
+                        position_at[m.get_srcSystem()] = dgram.received_s
+                    elif m.get_type() == "CAMERA_TRACKING_GEO_STATUS":
+                        gaps.append(dgram.received_s - position_at[m.get_srcSystem()])
+    finally:
+        gc.callbacks.remove(slow_collection)
+        gc.set_threshold(*thresholds)
+        gcs.close()
+    # (without the held collector, a pause lands between the two sends: a gap of 40 ms)
+    assert max(gaps) < SAME_INSTANT_MS / 1000.0, sorted(gaps)[-3:]

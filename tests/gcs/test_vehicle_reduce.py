@@ -212,6 +212,20 @@ def test_a_detection_long_after_its_telemetry_is_placed_at_most_a_second_later()
     assert after.detection.time_boot_ms == 40_063
 
 
+def test_a_detection_is_timed_from_the_last_arrived_telemetry_of_its_instant() -> None:
+    # ATTITUDE of 40 000 ms arrived at 99.99 s, its GLOBAL_POSITION_INT of the same time 20 ms later
+    # (its sender paused between them); the detection comes 15 ms after the position, 35 ms after
+    # the attitude: it is of that instant, not 35 ms later
+    late_position = dataclasses.replace(FLYING, position=dataclasses.replace(POS, received_s=100.01))
+    after = reduce(late_position, wire(geo_status(), CAMERA), 100.025)
+    assert after.detection is not None
+    assert after.detection.time_boot_ms == 40_000
+    # ... and timed from that position when it is beyond the same instant (30 ms after it)
+    after = reduce(late_position, wire(geo_status(), CAMERA), 100.04)
+    assert after.detection is not None
+    assert after.detection.time_boot_ms == 40_030
+
+
 def test_a_camera_period_beyond_a_reboot_jump_keeps_the_known_interval() -> None:
     old = dataclasses.replace(TRACKING, detection=dataclasses.replace(DET, time_boot_ms=20_000),
                               detection_interval_ms=200)
