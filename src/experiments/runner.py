@@ -2,8 +2,9 @@
 
 The shell around the pure core. For each run (case, seed, planner):
 
-1. pick a free UDP port for the daemon (so runs can go in parallel), write its TOML config;
-2. start ``gcs run`` and wait until it has bound its port;
+1. write the daemon's TOML config, listening on port 0 of 127.0.0.1 (the kernel picks a free one, so
+   runs can go in parallel);
+2. start ``gcs run`` and read the port it bound from the ``daemon started`` line it logs;
 3. start ``autopilot-sim`` (lockstep, fixed seed, truth log) pointed at that port;
 4. follow the truth log's clock for progress; fail early if either program dies;
 5. when the emulator has finished its simulated duration, stop the daemon (SIGINT) and return.
@@ -16,9 +17,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import json
-import socket
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,9 +33,9 @@ __all__ = [
     "Programs",
     "RunRecord",
     "TruthClock",
-    "free_udp_port",
     "run_case",
-    "wait_until_bound",
+    "wait_for_daemon_port",
+    "write_commands",
 ]
 
 ProgressCallback = Callable[[float], None]
@@ -76,31 +76,47 @@ class RunRecord:
     window_offset_s: float = 0.0
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that is free now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+#: the daemon's start-up line on its stderr (gcs.daemon's INFO event, plain or JSON log format):
+#: ``daemon started {'listen': ['127.0.0.1:43513']}``
+_DAEMON_STARTED = re.compile(rb"daemon started\b[^\n]*?'(?:\d{1,3}\.){3}\d{1,3}:(\d{1,5})'")
 
 
-def _port_is_bound(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError as exc:
-            return exc.errno == errno.EADDRINUSE
-        return False
+def _reported_port(stderr_path: Path) -> int | None:
+    """The port of the first address in the daemon's ``daemon started`` line; None before it."""
+    try:
+        m = _DAEMON_STARTED.search(stderr_path.read_bytes())
+    except FileNotFoundError:
+        return None
+    return None if m is None else int(m.group(1))
 
 
-async def wait_until_bound(port: int, timeout_s: float, alive: Callable[[], None]) -> None:
-    """Wait until someone has bound UDP ``port`` on 127.0.0.1; ``alive()`` raises if the binder died."""
+async def wait_for_daemon_port(stderr_path: Path, timeout_s: float, alive: Callable[[], None]) -> int:
+    """The UDP port the daemon bound, from the ``daemon started`` event it logs (INFO) on its stderr,
+    ``stderr_path``; ``alive()`` raises if the daemon died.
+
+    The daemon listens on port 0: the kernel picks the port as it binds. A port picked here and bound
+    by the daemon a second later could be taken in between by any process binding port 0 (an
+    emulator, a test, a parallel run), and probing whether it is bound yet would take it too.
+    (Its run log holds the event too, but only once the run's first meta line is written.)
+    """
     deadline = time.monotonic() + timeout_s
-    while not _port_is_bound(port):
+    while (port := _reported_port(stderr_path)) is None:
         alive()
         if time.monotonic() > deadline:
-            raise ProcessTimeoutError(f"nothing bound 127.0.0.1:{port} within {timeout_s:.0f} s", "gcs")
+            raise ProcessTimeoutError(
+                f"the daemon reported no bound UDP port within {timeout_s:.0f} s", "gcs", stderr_path
+            )
         await asyncio.sleep(0.1)
+    return port
+
+
+def write_commands(folder: Path, daemon: list[str], peer_name: str, peer: list[str], port: int) -> None:
+    """``commands.txt``: both command lines of a run, and the port the daemon bound."""
+    (folder / "commands.txt").write_text(
+        f"# daemon (its config listens on port 0; it bound 127.0.0.1:{port})\n{argv_to_text(daemon)}\n"
+        f"# {peer_name}\n{argv_to_text(peer)}\n",
+        encoding="utf-8",
+    )
 
 
 class TruthClock:
@@ -145,21 +161,15 @@ class TruthClock:
 
 def _prepare(
     case: CaseSpec, seed: int, options: RunOptions, folder: Path, programs: Programs
-) -> tuple[CasePaths, int, list[str], list[str]]:
-    """Folder, port, daemon config file and both command lines of one run (synchronous file work)."""
+) -> tuple[CasePaths, list[str]]:
+    """Folder, daemon config file (listening on port 0) and its command line (synchronous file work)."""
     folder.mkdir(parents=True, exist_ok=True)
     paths = CasePaths(folder)
     for stale in (paths.truth_log, paths.run_log):
         stale.unlink(missing_ok=True)
-    port = free_udp_port()
-    config = daemon_config(case, options, seed, paths, port)
+    config = daemon_config(case, options, seed, paths, 0)
     paths.daemon_config.write_text(to_toml(config), encoding="utf-8")
-    d_argv = daemon_argv(list(programs.daemon), paths.daemon_config, options)
-    e_argv = emulator_argv(list(programs.emulator), case, options, seed, paths, port)
-    (folder / "commands.txt").write_text(
-        f"# daemon\n{argv_to_text(d_argv)}\n# emulator\n{argv_to_text(e_argv)}\n", encoding="utf-8"
-    )
-    return paths, port, d_argv, e_argv
+    return paths, daemon_argv(list(programs.daemon), paths.daemon_config, options)
 
 
 async def run_case(
@@ -178,23 +188,29 @@ async def run_case(
         daemon_program = programs.daemon if programs else None
         return await run_case_sitl(case, seed, options, folder, daemon_program, progress)
     programs = programs or Programs.installed()
-    paths, port, d_argv, e_argv = _prepare(case, seed, options, folder, programs)
+    paths, d_argv = _prepare(case, seed, options, folder, programs)
     start = time.monotonic()
     deadline = start + options.case_timeout_s
     clock = TruthClock(paths.truth_log)
     daemon_spec = ProgramSpec("gcs", tuple(d_argv), paths.stderr("gcs"), paths.stdout("gcs"))
-    emulator_spec = ProgramSpec(
-        "autopilot-sim", tuple(e_argv), paths.stderr("autopilot-sim"), paths.stdout("autopilot-sim")
-    )
     async with running(daemon_spec) as daemon:
         ready_timeout = min(daemon_ready_timeout_s, options.case_timeout_s)
-        await wait_until_bound(port, ready_timeout, lambda: daemon.check_exit(True))
+
+        def alive() -> None:
+            daemon.check_exit(expect_running=True)
+
+        port = await wait_for_daemon_port(daemon_spec.stderr_path, ready_timeout, alive)
+        e_argv = emulator_argv(list(programs.emulator), case, options, seed, paths, port)
+        write_commands(folder, d_argv, "emulator", e_argv, port)
+        emulator_spec = ProgramSpec(
+            "autopilot-sim", tuple(e_argv), paths.stderr("autopilot-sim"), paths.stdout("autopilot-sim")
+        )
         if options.wait_planner_ready_s > 0:
             # the daemon compiles its planner at start-up; an emulator started before that would fly
             # through the warm-up unanswered (aircraft not yet GUIDED do not hold the lockstep clock)
             await wait_for_marker(
                 daemon_spec.stderr_path, PLANNER_READY_MARKERS,
-                min(options.wait_planner_ready_s, ready_timeout), lambda: daemon.check_exit(True),
+                min(options.wait_planner_ready_s, ready_timeout), alive,
             )
         async with running(emulator_spec) as emulator:
             while True:

@@ -19,16 +19,16 @@ from pathlib import Path
 
 from experiments.commands import CasePaths, daemon_argv, daemon_config, default_target_log, to_toml
 from experiments.errors import ProcessExitError, ProcessTimeoutError
-from experiments.processes import ProgramSpec, argv_to_text, resolve_program, running
+from experiments.processes import ProgramSpec, resolve_program, running
 from experiments.runner import (
     PLANNER_READY_MARKERS,
     POLL_S,
     ProgressCallback,
     RunRecord,
     TruthClock,
-    free_udp_port,
+    wait_for_daemon_port,
     wait_for_marker,
-    wait_until_bound,
+    write_commands,
 )
 from experiments.scenarios import CaseSpec, RunOptions
 from experiments.sitl import gcs_overrides_for_sitl
@@ -99,23 +99,16 @@ def _handover_s(path: Path) -> float | None:
 
 def _prepare(
     case: CaseSpec, seed: int, options: RunOptions, folder: Path, daemon_program: tuple[str, ...] | None
-) -> tuple[CasePaths, int, list[str], list[str]]:
-    """Folder, port, daemon config file and both command lines of one run (synchronous file work)."""
+) -> tuple[CasePaths, list[str]]:
+    """Folder, daemon config file (listening on port 0) and its command line (synchronous file work)."""
     folder.mkdir(parents=True, exist_ok=True)
     paths = CasePaths(folder)
     for stale in (paths.truth_log, paths.run_log, paths.stdout("autopilot-sitl")):
         stale.unlink(missing_ok=True)
-    port = free_udp_port()
-    config = sitl_daemon_config(case, options, seed, paths, port)
+    config = sitl_daemon_config(case, options, seed, paths, 0)
     paths.daemon_config.write_text(to_toml(config), encoding="utf-8")
     program = list(daemon_program or resolve_program("gcs", "gcs.cli"))
-    d_argv = daemon_argv(program, paths.daemon_config, options)
-    s_argv = sitl_payload_argv(
-        resolve_program("autopilot-sitl", "autopilot_sim.sitl.cli"), case, options, seed, paths, port
-    )
-    text = f"# daemon\n{argv_to_text(d_argv)}\n# SITL team and payload\n{argv_to_text(s_argv)}\n"
-    (folder / "commands.txt").write_text(text, encoding="utf-8")
-    return paths, port, d_argv, s_argv
+    return paths, daemon_argv(program, paths.daemon_config, options)
 
 
 async def run_case_sitl(
@@ -127,17 +120,23 @@ async def run_case_sitl(
     progress: ProgressCallback | None = None,
 ) -> RunRecord:
     """Run one case on a SITL team to the end of its simulated duration after the hand-over."""
-    paths, port, d_argv, s_argv = _prepare(case, seed, options, folder, daemon_program)
+    paths, d_argv = _prepare(case, seed, options, folder, daemon_program)
     start = time.monotonic()
     deadline = start + options.case_timeout_s
     clock = TruthClock(paths.truth_log)
     daemon_spec = ProgramSpec("gcs", tuple(d_argv), paths.stderr("gcs"), paths.stdout("gcs"))
-    sitl_spec = ProgramSpec(
-        "autopilot-sitl", tuple(s_argv), paths.stderr("autopilot-sitl"), paths.stdout("autopilot-sitl")
-    )
     handover: float | None = None
     async with running(daemon_spec) as daemon:
-        await wait_until_bound(port, min(60.0, options.case_timeout_s), lambda: daemon.check_exit(True))
+        port = await wait_for_daemon_port(
+            daemon_spec.stderr_path, min(60.0, options.case_timeout_s), lambda: daemon.check_exit(True)
+        )
+        s_argv = sitl_payload_argv(
+            resolve_program("autopilot-sitl", "autopilot_sim.sitl.cli"), case, options, seed, paths, port
+        )
+        write_commands(folder, d_argv, "SITL team and payload", s_argv, port)
+        sitl_spec = ProgramSpec(
+            "autopilot-sitl", tuple(s_argv), paths.stderr("autopilot-sitl"), paths.stdout("autopilot-sitl")
+        )
         await wait_for_marker(daemon_spec.stderr_path, PLANNER_READY_MARKERS,
                               min(options.wait_planner_ready_s, options.case_timeout_s),
                               lambda: daemon.check_exit(True))

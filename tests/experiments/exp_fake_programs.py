@@ -3,7 +3,8 @@
     python exp_fake_programs.py daemon run --config gcs.toml
     python exp_fake_programs.py emulator ... --truth-log PATH ... --duration S
 
-The fake daemon binds the port from its config and waits for SIGINT; the fake emulator writes a
+The fake daemon binds the address from its config (port 0: the kernel picks), reports it in its
+``daemon started`` line on stderr as ``gcs run`` does, and waits for SIGINT; the fake emulator writes a
 synthetic truth log and run log (a scene with known metrics) and exits. FAKE_MODE selects a failure:
 ``emulator_hangs``, ``daemon_crashes``, ``daemon_never_binds``, ``emulator_fails``.
 """
@@ -45,6 +46,10 @@ def daemon(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, on_sigint)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, int(port)))
+        bound = s.getsockname()[1]
+        started = f"INFO gcs.daemon: daemon started {{'listen': ['{host}:{bound}']}}"
+        print(started, file=sys.stderr, flush=True)
+        Path(argv[argv.index("--config") + 1]).with_name("daemon_port").write_text(str(bound))
         print("INFO gcs.daemon: planner ready", file=sys.stderr, flush=True)
         s.settimeout(0.05)
         for _ in range(20 * 120):  # bounded: at most two minutes

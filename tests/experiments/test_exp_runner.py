@@ -11,7 +11,7 @@ import pytest
 
 from experiments.errors import ProcessExitError, ProcessTimeoutError
 from experiments.logs import read_run_log, read_truth_log
-from experiments.runner import Programs, free_udp_port, run_case
+from experiments.runner import Programs, run_case
 from experiments.scenarios import CaseSpec, RunOptions
 
 FAKE = str(Path(__file__).with_name("exp_fake_programs.py"))
@@ -43,6 +43,12 @@ async def test_a_run_produces_both_logs_and_stops_the_daemon(
     assert "seed = 7" in config
     assert "evasive_target = false" in config
     assert "--seed" in record.emulator_argv
+    # the daemon listens on port 0, and the emulator is pointed at the port it reported having bound
+    assert 'listen = ["127.0.0.1:0"]' in config
+    gcs = record.emulator_argv[record.emulator_argv.index("--gcs") + 1]
+    assert gcs == f"127.0.0.1:{int((tmp_path / 'daemon_port').read_text())}"
+    assert gcs != "127.0.0.1:0"
+    assert f"it bound {gcs})" in (tmp_path / "commands.txt").read_text()
 
 
 async def test_evasive_case_configures_the_daemon(
@@ -101,9 +107,5 @@ async def test_a_daemon_that_never_listens_times_out(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("FAKE_MODE", "daemon_never_binds")
-    with pytest.raises(ProcessTimeoutError, match="bound"):
+    with pytest.raises(ProcessTimeoutError, match="reported no bound UDP port"):
         await run_case(CaseSpec("const_vel", 0.0), 1, OPTIONS, tmp_path, PROGRAMS, daemon_ready_timeout_s=1.0)
-
-
-def test_free_ports_differ() -> None:
-    assert len({free_udp_port() for _ in range(5)}) >= 2
