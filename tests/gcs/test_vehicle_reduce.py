@@ -201,15 +201,18 @@ def test_the_comparison_sees_a_difference() -> None:
     assert not same(Detection(1, 1.0, 1.0, NAN, 1), Detection(1, 1.0, 1.0, 0.0, 1))
 
 
+def detection_time_ms(state: VehicleState, arrival_s: float) -> int:
+    """The vehicle time given to a geo status that arrives at wall time ``arrival_s`` in ``state``."""
+    detection = reduce(state, wire(geo_status(), CAMERA), arrival_s).detection
+    assert detection is not None
+    return detection.time_boot_ms
+
+
 def test_a_detection_long_after_its_telemetry_is_placed_at_most_a_second_later() -> None:
     # 3 s of wall time since the telemetry of 40 000 ms: extrapolated by MAX_ARRIVAL_EXTRAPOLATION_MS
-    after = reduce(FLYING, wire(geo_status(), CAMERA), 103.0)
-    assert after.detection is not None
-    assert after.detection.time_boot_ms == 41_000
+    assert detection_time_ms(FLYING, 103.0) == 41_000
     # 63 ms after it: that elapsed time added (a free-running camera)
-    after = reduce(FLYING, wire(geo_status(), CAMERA), 100.053)
-    assert after.detection is not None
-    assert after.detection.time_boot_ms == 40_063
+    assert detection_time_ms(FLYING, 100.053) == 40_063
 
 
 def test_a_detection_is_timed_from_the_last_arrived_telemetry_of_its_instant() -> None:
@@ -217,13 +220,9 @@ def test_a_detection_is_timed_from_the_last_arrived_telemetry_of_its_instant() -
     # (its sender paused between them); the detection comes 15 ms after the position, 35 ms after
     # the attitude: it is of that instant, not 35 ms later
     late_position = dataclasses.replace(FLYING, position=dataclasses.replace(POS, received_s=100.01))
-    after = reduce(late_position, wire(geo_status(), CAMERA), 100.025)
-    assert after.detection is not None
-    assert after.detection.time_boot_ms == 40_000
+    assert detection_time_ms(late_position, 100.025) == 40_000
     # ... and timed from that position when it is beyond the same instant (30 ms after it)
-    after = reduce(late_position, wire(geo_status(), CAMERA), 100.04)
-    assert after.detection is not None
-    assert after.detection.time_boot_ms == 40_030
+    assert detection_time_ms(late_position, 100.04) == 40_030
 
 
 def test_a_camera_period_beyond_a_reboot_jump_keeps_the_known_interval() -> None:
