@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import enum
+import itertools
 import math
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from gcs.planning import PlannerSpec
 from gcs.safety import Authority, FailureCounter, fresh_detections, may_command, safe_roll_command
 from gcs.setpoints import AutopilotProfile, profile_named
 from gcs.tick_record import TickRecord
-from gcs.vehicle import REBOOT_JUMP_MS, VehicleState
+from gcs.vehicle import REBOOT_JUMP_MS, RECENT_DETECTIONS, VehicleState
 from gcs.window import MeasurementWindow, WindowEntry
 from planner import (
     GeolocationNoise,
@@ -275,8 +276,9 @@ class TrackerCore:
         #: when none are configured) and the altitude each aircraft was last planned with [m].
         self._height_samples: dict[int, collections.deque[float]] = {}
         self.altitudes_m: dict[int, float] = {}
-        #: per aircraft: the latest detection its camera sent over MQTT (on_mqtt_detection).
-        self.mqtt_detections: dict[int, Detection] = {}
+        #: per aircraft: the latest RECENT_DETECTIONS detections its camera sent over MQTT, in
+        #: arrival order (on_mqtt_detection); a tick takes the newest of its instant (mqtt_detection_at)
+        self.mqtt_detections: dict[int, tuple[Detection, ...]] = {}
         #: the last worst-case acceleration d* sent to an evasive target (North, East) [m/s^2].
         self._evasive_accel_ned: tuple[float, float] | None = None
         p = config.planner
@@ -348,8 +350,27 @@ class TrackerCore:
         an aircraft that is not configured."""
         if det.sysid not in self.sysids:
             return False
-        self.mqtt_detections[det.sysid] = det
+        kept = self.mqtt_detections.get(det.sysid, ())[1 - RECENT_DETECTIONS :]
+        self.mqtt_detections[det.sysid] = (*kept, det)
         return True
+
+    def mqtt_detection_at(
+        self, sysid: int, vs: VehicleState | None, t_ms: int, clocks: ClockSync | None = None
+    ) -> Detection | None:
+        """The newest MQTT detection of ``sysid`` that belongs to the tick at ``t_ms`` (reference
+        timeline), planned from its aircraft state ``vs``: taken no later than the tick's instant, or
+        than that state if later, plus a fifth of that camera's interval (DUE_FRACTION), the bound
+        :meth:`states_at_tick` puts on MAVLink detections. An MQTT detection carries the time of its
+        picture, so one taken after the instant (a tick planned late: a loaded daemon, SITL sped up)
+        is known to be later, and would put a later target position at k."""
+        recent = self.mqtt_detections.get(sysid, ())
+        times = [_on_timeline(clocks, sysid, d.time_boot_ms) for d in recent]
+        steps = [b - a for a, b in itertools.pairwise(sorted(t for t in times if t is not None))]
+        interval = next((step for step in reversed(steps) if 0 < step <= REBOOT_JUMP_MS), 0)
+        state_ms = None if vs is None else _on_timeline(clocks, sysid, telemetry_time_ms(vs))
+        limit = max(t_ms, t_ms if state_ms is None else state_ms) + DUE_FRACTION * interval
+        belonging = [(t, n) for n, t in enumerate(times) if t is not None and t <= limit]
+        return recent[max(belonging)[1]] if belonging else None
 
     def detections_awaited(
         self, vehicles: Mapping[int, VehicleState], t_ms: int, clocks: ClockSync | None = None
@@ -764,7 +785,7 @@ class TrackerCore:
         for s in self.sysids:
             vs = vehicles.get(s)
             options = []
-            for d in (vs.detection if vs and ready[s] else None, self.mqtt_detections.get(s)):
+            for d in (vs.detection if vs and ready[s] else None, self.mqtt_detection_at(s, vs, t_ms, clocks)):
                 ref_ms = None if d is None else on_timeline(s, d.time_boot_ms)
                 if d is not None and ref_ms is not None:
                     same = ref_ms == d.time_boot_ms

@@ -140,6 +140,18 @@ PREPARE = [
     Prepare("a newer MQTT detection wins over the camera's", vehicles={2: {"det_age_ms": 500}},
             mqtt=((2, 0, (30.0, 0.0)),), fused=(15.0, 0.0), detections=((1, 0.0, "mqtt"), (2, 0.0, "mqtt2"))),
     Prepare("an older MQTT detection loses to the camera's", mqtt=((2, 500, (30.0, 0.0)),)),
+    # a tick planned late (a loaded daemon, SITL sped up): pictures taken after its instant are known
+    # to be later (an MQTT detection carries its time), and only the one of the instant is put at k
+    Prepare("an MQTT picture taken after the tick's instant is not used: the instant's is",
+            vehicles={2: {"det_age_ms": 500}}, mqtt=((2, 0, (30.0, 0.0)), (2, -200, (50.0, 0.0)),
+                                                      (2, -400, (70.0, 0.0))),
+            fused=(15.0, 0.0), detections=((1, 0.0, "mqtt"), (2, 0.0, "mqtt2"))),
+    Prepare("an MQTT picture within a fifth of its camera's interval after the instant belongs to it",
+            vehicles={2: {"det_age_ms": 500}}, mqtt=((2, 220, (50.0, 0.0)), (2, -30, (30.0, 0.0))),
+            fused=(15.0, 0.0), detections=((1, 0.0, "mqtt"), (2, -0.03, "mqtt2"))),
+    Prepare("... and one later than that does not", vehicles={2: {"det_age_ms": 500}},
+            mqtt=((2, 200, (30.0, 0.0)), (2, -60, (50.0, 0.0))),
+            fused=(15.0, 0.0), detections=((1, 0.0, "mqtt"), (2, 0.2, "mqtt2"))),
 ]
 
 

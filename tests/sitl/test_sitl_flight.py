@@ -353,8 +353,10 @@ async def test_detections_over_mqtt_keep_both_aircraft_commanded(flight: Flight)
     ticks = fed_by_mqtt()
     assert all(set(r["commanded_sysids"]) == {1, 2} for r in ticks), "a tick without setpoints"
     # both cameras are heard, each detection stamped on its aircraft's boot clock at the picture: its
-    # age at the tick is about that of a 5 Hz camera's latest frame (a picture taken while the tick
-    # waited for its detections is slightly younger than the tick); a clock mapped wrong is seconds off
+    # age at the tick is about that of a 5 Hz camera's latest frame (one taken up to a fifth of the
+    # camera's interval after the tick's instant, or after the aircraft state planned from, belongs to
+    # the tick and is slightly younger; a later one, which a tick planned late on a loaded machine
+    # had taken, is never put at k); a clock mapped wrong is seconds off
     assert {d["sysid"] for r in ticks for d in r["detections"]} == {1, 2}
     ages = [d["age_s"] for r in ticks for d in r["detections"]]
     assert min(ages) >= -0.5, f"detection ages from {min(ages):.2f} s"
