@@ -16,13 +16,13 @@ import contextlib
 import errno
 import os
 import shutil
-import signal
 import socket
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import IO
 
+from autopilot_sim.sitl.process import spawn_tied_to_parent, stop_process
 from mavlink_io import Address
 
 LOOPBACK = "127.0.0.1"
@@ -74,34 +74,22 @@ async def mavproxy(out: Address, workdir: Path, *, start_timeout_s: float = 60.0
     env = {**os.environ, "HOME": str(workdir)}
     for _attempt in range(3):  # the free port may be taken between our probe and MAVProxy's bind
         port = _free_udp_port()
+        argv = [sys.executable, script, f"--master=udpin:{LOOPBACK}:{port}", f"--out=udp:{out[0]}:{out[1]}",
+                "--daemon", "--non-interactive"]
         with _append(output) as sink:
-            proc = await asyncio.create_subprocess_exec(
-                sys.executable, script, f"--master=udpin:{LOOPBACK}:{port}", f"--out=udp:{out[0]}:{out[1]}",
-                "--daemon", "--non-interactive", cwd=workdir, env=env, stdin=asyncio.subprocess.DEVNULL,
-                stdout=sink, stderr=asyncio.subprocess.STDOUT, start_new_session=True,
-            )
+            # tied to this process: a test run that is killed takes its MAVProxy with it (an orphan
+            # keeps answering its old peers' ports, and lowered the streams of an emulator that later
+            # bound one of them)
+            proc = spawn_tied_to_parent(argv, workdir, sink, env)
         try:
             loop = asyncio.get_running_loop()
             deadline = loop.time() + start_timeout_s
             # another process binding a port sets off no event here: poll, bounded
-            while proc.returncode is None and not _bound(port) and loop.time() < deadline:  # noqa: ASYNC110
+            while proc.poll() is None and not _bound(port) and loop.time() < deadline:  # noqa: ASYNC110
                 await asyncio.sleep(0.1)
-            if proc.returncode is None and _bound(port):
+            if proc.poll() is None and _bound(port):
                 yield (LOOPBACK, port)
                 return
         finally:
-            await _stop(proc)
+            await asyncio.to_thread(stop_process, proc, 10.0)
     raise RuntimeError(f"MAVProxy did not start: {output.read_text(errors='replace')[-2000:]}")
-
-
-async def _stop(proc: asyncio.subprocess.Process) -> None:
-    if proc.returncode is None:
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(signal.SIGTERM)
-        try:
-            async with asyncio.timeout(10.0):
-                await proc.wait()
-        except TimeoutError:
-            with contextlib.suppress(ProcessLookupError):
-                proc.kill()
-            await proc.wait()

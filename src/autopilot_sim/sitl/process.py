@@ -24,7 +24,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -47,17 +47,21 @@ def _pdeathsig_preexec(parent_pid: int) -> Callable[[], None]:
 
 
 def spawn_tied_to_parent(
-    argv: Sequence[str], cwd: Path, output: IO[bytes] | int = subprocess.DEVNULL
+    argv: Sequence[str],
+    cwd: Path,
+    output: IO[bytes] | int = subprocess.DEVNULL,
+    env: Mapping[str, str] | None = None,
 ) -> subprocess.Popen[bytes]:
     """Start ``argv`` in ``cwd`` in its own session; it gets SIGTERM when this thread exits (Linux).
 
-    ``output`` receives its stdout and stderr. On other systems only the session is new (SITL's own
-    parent watch remains).
+    ``output`` receives its stdout and stderr; ``env`` is its environment (None: this process's).
+    On other systems only the session is new (SITL's own parent watch remains).
     """
     preexec = _pdeathsig_preexec(os.getpid()) if sys.platform.startswith("linux") else None
     return subprocess.Popen(
         list(argv),
         cwd=cwd,
+        env=None if env is None else dict(env),
         stdin=subprocess.DEVNULL,
         stdout=output,
         stderr=subprocess.STDOUT,
