@@ -361,8 +361,9 @@ class TrackerCore:
         timeline), planned from its aircraft state ``vs``: taken no later than the tick's instant, or
         than that state if later, plus a fifth of that camera's interval (DUE_FRACTION), the bound
         :meth:`states_at_tick` puts on MAVLink detections. An MQTT detection carries the time of its
-        picture, so one taken after the instant (a tick planned late: a loaded daemon, SITL sped up)
-        is known to be later, and would put a later target position at k."""
+        picture, so one taken after the instant (the latest to arrive when the tick is planned late
+        or the pictures come early: a loaded machine, SITL sped up) is known to be later, and would
+        put a later target position at k."""
         recent = self.mqtt_detections.get(sysid, ())
         times = [_on_timeline(clocks, sysid, d.time_boot_ms) for d in recent]
         steps = [b - a for a, b in itertools.pairwise(sorted(t for t in times if t is not None))]
