@@ -54,8 +54,4 @@ class EmulatorLink:
         for d in self._destinations:
             self.transport.send_to(data, d)
 
-    def send(self, component: int, message: MavlinkMessage) -> None:
-        if self._destinations:
-            self.send_packed(self.pack(component, message))
-
 

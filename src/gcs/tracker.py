@@ -155,6 +155,15 @@ def _on_timeline(clocks: ClockSync | None, sysid: int, vehicle_ms: int | None) -
     return clocks.to_reference(sysid, vehicle_ms)
 
 
+def _tick_detection_limit_ms(t_ms: int, state_ms: int | None, interval_ms: int | None) -> float:
+    """The latest reference time of a detection that belongs to the tick at ``t_ms`` planned from an
+    aircraft state of ``state_ms`` (None: unknown): the tick's instant, or that state if later, plus
+    the margin within which :meth:`TrackerCore.detections_awaited` waits for a due one (DUE_FRACTION
+    of the camera's interval, none while it is unknown)."""
+    start = t_ms if state_ms is None else max(t_ms, state_ms)
+    return start + (DUE_FRACTION * interval_ms if interval_ms else 0.0)
+
+
 def _telemetry_times(vs: VehicleState) -> tuple[int | None, int | None]:
     """The times of the ATTITUDE and GLOBAL_POSITION_INT the state holds (either moving is news)."""
     return (
@@ -367,9 +376,9 @@ class TrackerCore:
         recent = self.mqtt_detections.get(sysid, ())
         times = [_on_timeline(clocks, sysid, d.time_boot_ms) for d in recent]
         steps = [b - a for a, b in itertools.pairwise(sorted(t for t in times if t is not None))]
-        interval = next((step for step in reversed(steps) if 0 < step <= REBOOT_JUMP_MS), 0)
+        interval = next((step for step in reversed(steps) if 0 < step <= REBOOT_JUMP_MS), None)
         state_ms = None if vs is None else _on_timeline(clocks, sysid, telemetry_time_ms(vs))
-        limit = max(t_ms, t_ms if state_ms is None else state_ms) + DUE_FRACTION * interval
+        limit = _tick_detection_limit_ms(t_ms, state_ms, interval)
         belonging = [(t, n) for n, t in enumerate(times) if t is not None and t <= limit]
         return recent[max(belonging)[1]] if belonging else None
 
@@ -431,7 +440,7 @@ class TrackerCore:
                 out[s] = now
                 continue
             interval = now.detection_interval_ms
-            limit = max(t_ms, then_ms) + (DUE_FRACTION * interval if interval else 0.0)
+            limit = _tick_detection_limit_ms(t_ms, then_ms, interval)
             for n in range(len(now.recent_detections) - 1, -1, -1):
                 det = now.recent_detections[n]
                 if det is then.detection:
