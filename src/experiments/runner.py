@@ -221,7 +221,7 @@ async def run_case(
                     progress(t)
                 if emulator.returncode is not None:
                     break
-                daemon.check_exit(expect_running=True)
+                alive()
                 if time.monotonic() > deadline:
                     raise ProcessTimeoutError(
                         f"{case.name} seed {seed}: not finished after {options.case_timeout_s:.0f} s wall "

@@ -127,9 +127,11 @@ async def run_case_sitl(
     daemon_spec = ProgramSpec("gcs", tuple(d_argv), paths.stderr("gcs"), paths.stdout("gcs"))
     handover: float | None = None
     async with running(daemon_spec) as daemon:
-        port = await wait_for_daemon_port(
-            daemon_spec.stderr_path, min(60.0, options.case_timeout_s), lambda: daemon.check_exit(True)
-        )
+
+        def alive() -> None:
+            daemon.check_exit(expect_running=True)
+
+        port = await wait_for_daemon_port(daemon_spec.stderr_path, min(60.0, options.case_timeout_s), alive)
         s_argv = sitl_payload_argv(
             resolve_program("autopilot-sitl", "autopilot_sim.sitl.cli"), case, options, seed, paths, port
         )
@@ -138,8 +140,7 @@ async def run_case_sitl(
             "autopilot-sitl", tuple(s_argv), paths.stderr("autopilot-sitl"), paths.stdout("autopilot-sitl")
         )
         await wait_for_marker(daemon_spec.stderr_path, PLANNER_READY_MARKERS,
-                              min(options.wait_planner_ready_s, options.case_timeout_s),
-                              lambda: daemon.check_exit(True))
+                              min(options.wait_planner_ready_s, options.case_timeout_s), alive)
         async with running(sitl_spec) as sitl:
             while True:
                 with contextlib.suppress(ProcessTimeoutError):
@@ -151,7 +152,7 @@ async def run_case_sitl(
                     progress(max(0.0, t - handover))
                 if sitl.returncode is not None:
                     break
-                daemon.check_exit(expect_running=True)
+                alive()
                 if time.monotonic() > deadline:
                     raise ProcessTimeoutError(
                         f"{case.name} seed {seed}: not finished after {options.case_timeout_s:.0f} s wall",
